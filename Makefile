@@ -1,0 +1,37 @@
+# Everyday commands. `make demo` and `make test` are all the set-up a fresh machine needs:
+# both build .venv first (once; later runs reuse it until requirements.txt or setup.py change).
+
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.softgrip-installed
+BIN := $(VENV)/bin
+
+.PHONY: all venv demo test lint pytest bench build clean
+
+all: test
+
+$(STAMP): requirements.txt setup.py setup.cfg package.xml tools/make-venv
+	@PYTHON=$(PYTHON) VENV=$(VENV) ./tools/make-venv
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	@$(BIN)/softgrip demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check softgrip_ros test bench tools setup.py
+
+pytest: $(STAMP)
+	$(BIN)/python -m pytest
+
+test: lint pytest
+
+bench: $(STAMP)
+	$(BIN)/python bench/run.py
+
+# A colcon build into build/, install/ and log/, as on a machine with ROS 2 installed.
+build: $(STAMP)
+	$(BIN)/colcon build --base-paths .
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache .ruff_cache .hypothesis

@@ -1,0 +1,40 @@
+# The rig of Ma et al. (Biomimetics 2023), section 4, Fig. 5, as the model, the CLI, the nodes
+# and the fake rig read it. SI units throughout; object frame at the cube's centre, z up.
+# Fingertips press the centres of the -x and +x faces (normals point into the cube);
+# linear motor 2 pushes the vertex (+x, +y, +z) along -x.
+
+object:
+  edge_length: 0.100        # m, the cube
+  mass: 0.30                # kg, cube with the MPU6050 board; carried by the support F2
+  youngs_modulus: .inf      # Pa; .inf (or leaving it out) means rigid
+  poisson_ratio: 0.3
+
+contact_model:
+  source: material          # material (Hertz + Mindlin) or reference (paper's eq. 21 per area)
+  m: 3                      # points per circle, >= 3
+  n: 3                      # concentric circles, >= 1 (the paper chooses m = 3, n = 3)
+  contact_area: null        # m^2; null: from Hertz at the grasp force
+
+fingertips:
+  - name: moving            # on the rod of linear motor 1
+    position: [-0.050, 0.0, 0.0]
+    normal: [1.0, 0.0, 0.0]
+    tangent: [0.0, 1.0, 0.0]
+    diameter: 0.020         # m; the paper also uses 0.030
+    thickness: 0.010        # m; indentation past a third of this leaves the Hertz range
+    youngs_modulus: 1.0e6   # Pa; the paper also uses 0.3e6
+    poisson_ratio: 0.5
+  - name: fixed             # on the fixed plate
+    position: [0.050, 0.0, 0.0]
+    normal: [-1.0, 0.0, 0.0]
+    tangent: [0.0, 1.0, 0.0]
+    diameter: 0.020
+    thickness: 0.010
+    youngs_modulus: 1.0e6
+    poisson_ratio: 0.5
+
+grasp_force: 30.0           # N, section 4.1
+
+external_force:             # F1, from linear motor 2
+  point: [0.050, 0.050, 0.050]
+  direction: [-1.0, 0.0, 0.0]

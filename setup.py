@@ -1,0 +1,33 @@
+"""Build script for softgrip_ros, an ament_python package (also pip-installable)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'softgrip_ros'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(include=[PACKAGE, PACKAGE + '.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config/protocols', glob('config/protocols/*.yaml')),
+    ],
+    # Dependencies live in package.xml (rosdep) and requirements.txt (pip); listing them here
+    # too would let pip re-resolve the ROS wheels behind the pinned file's back.
+    install_requires=[],
+    zip_safe=True,
+    maintainer='softgrip_ros developers',
+    maintainer_email='softgrip@example.com',
+    description='ROS 2 node suite for a soft-fingertip grasping rig (Ma et al. 2023).',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    entry_points={
+        'console_scripts': [
+            'softgrip = softgrip_ros.cli:main',
+        ],
+    },
+)

@@ -1,0 +1,289 @@
+"""The `softgrip` user command: model what-if studies and the demo.
+
+Scripts rely on the subcommands, option names and JSON keys below. Every user mistake ends in
+one line on stderr and a non-zero exit (2 for a malformed command line, 1 for values the model
+refuses), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+import json
+import math
+import sys
+from typing import Any, NoReturn
+
+import numpy as np
+
+from softgrip_ros import __version__
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.model import contact
+from softgrip_ros.model.rig import load_rig
+from softgrip_ros.resources import config_file
+
+PROG = 'softgrip'
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line, without the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
+def finite_float(text: str) -> float:
+    """Parse a finite float for argparse, refusing nan and inf."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'must be a finite number, got {text!r}')
+    return value
+
+
+def positive_float(text: str) -> float:
+    """Parse a finite float > 0 for argparse."""
+    value = finite_float(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f'must be > 0, got {text!r}')
+    return value
+
+
+def _int_at_least(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'not an integer: {text!r}') from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f'must be >= {minimum}, got {value}')
+        return value
+    return parse
+
+
+def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """Return rows as an aligned text table; floats in 6 significant digits."""
+    def cell(value: Any) -> str:
+        return f'{value:.6g}' if isinstance(value, float) else str(value)
+    text_rows = [[cell(v) for v in row] for row in rows]
+    widths = [max(len(h), *(len(r[i]) for r in text_rows)) if text_rows else len(h)
+              for i, h in enumerate(headers)]
+    lines = ['  '.join(h.ljust(w) for h, w in zip(headers, widths)).rstrip()]
+    lines.append('  '.join('-' * w for w in widths))
+    lines += ['  '.join(c.rjust(w) for c, w in zip(r, widths)) for r in text_rows]
+    return '\n'.join(lines)
+
+
+def _print(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
+    print(json.dumps(payload, indent=2) if args.json else text)
+
+
+def cmd_psi(args: argparse.Namespace) -> int:
+    """Print the stiffness coefficients psi for a concentric layout."""
+    psi = contact.stiffness_coefficients(args.m, args.n, args.area)
+    payload = {'psi_rx': psi.psi_rx, 'psi_ry': psi.psi_ry, 'psi_rz': psi.psi_rz}
+    rows = [(key, value, 'm^2') for key, value in payload.items()]
+    _print(args, payload, format_table(('coefficient', 'value', 'unit'), rows))
+    return 0
+
+
+def cmd_contact(args: argparse.Namespace) -> int:
+    """Print K_c = S diag(k) S^T for a concentric layout and whole-patch stiffnesses."""
+    for name in ('kx', 'ky', 'kz'):
+        if getattr(args, name) < 0.0:
+            raise SoftgripError(f'--{name} must be >= 0, got {getattr(args, name)}')
+    patch = contact.PatchStiffness(args.kx, args.ky, args.kz)
+    k = contact.patch_contact_stiffness(args.m, args.n, args.area, patch)
+    labels = ('dx', 'dy', 'dz', 'thx', 'thy', 'thz')
+    rows = [(out, *(float(v) for v in k[i])) for i, out in enumerate(
+        ('Fx', 'Fy', 'Fz', 'Mx', 'My', 'Mz'))]
+    text = (format_table(('K_c', *labels), rows)
+            + '\nunits: N/m (force/translation), N (coupling), N*m/rad (moment/rotation)')
+    _print(args, {'K': k.tolist()}, text)
+    return 0
+
+
+def cmd_grasp(args: argparse.Namespace) -> int:
+    """Print the forward prediction of a grasp under an external force at a point."""
+    rig = load_rig(args.config or config_file('rig.yaml'))
+    grasp_force = rig.grasp_force if args.grasp_force is None else args.grasp_force
+    model = rig.grasp_model()
+    states = model.contact_states(grasp_force)
+    prediction = model.stiffness(grasp_force).predict(args.force, args.at)
+    d = prediction.displacement
+    contacts = []
+    for tip, state, local, world in zip(rig.fingertips, states, prediction.contact_wrenches,
+                                        prediction.contact_wrenches_object):
+        contacts.append({
+            'name': tip.name,
+            'area': state.area,
+            'indentation': state.indentation,
+            'beyond_validity': state.beyond_validity,
+            'wrench_contact_frame': local.tolist(),
+            'wrench_object_frame': world.tolist(),
+        })
+    payload = {
+        'grasp_force': grasp_force,
+        'displacement': d.tolist(),
+        'pose': {
+            'position': prediction.pose.position.tolist(),
+            'orientation_xyzw': prediction.pose.quaternion_xyzw.tolist(),
+        },
+        'contacts': contacts,
+    }
+    units = ('m', 'm', 'm', 'rad', 'rad', 'rad')
+    screw = format_table(('component', 'value', 'unit'),
+                         [(n, float(v), u) for n, v, u in
+                          zip(('dx', 'dy', 'dz', 'thx', 'thy', 'thz'), d, units)])
+    pose = prediction.pose
+    pose_rows = [('position', *(float(v) for v in pose.position), '', 'm'),
+                 ('orientation', *(float(v) for v in pose.quaternion_xyzw), 'xyzw')]
+    force_rows = [(c['name'], *(float(v) for v in c['wrench_contact_frame']),
+                   c['area'] * 1e4, 'yes' if c['beyond_validity'] else 'no') for c in contacts]
+    text = '\n\n'.join([
+        f'grasp force {grasp_force:g} N; force {list(args.force)} N at {list(args.at)} m',
+        'displacement screw\n' + screw,
+        'predicted pose\n' + format_table(('', 'x', 'y', 'z', 'w', 'unit'), pose_rows),
+        'contact wrenches on the object (contact frame: N, N*m)\n' + format_table(
+            ('contact', 'Fx', 'Fy', 'Fz', 'Mx', 'My', 'Mz', 'area cm^2', 'beyond Hertz'),
+            force_rows),
+    ])
+    _print(args, payload, text)
+    return 0
+
+
+def _edge_angle_deg(p2: tuple[int, int], p3: tuple[int, int]) -> float:
+    return math.degrees(math.atan2(p3[1] - p2[1], p3[0] - p2[0]))
+
+
+#: Table 3 of the paper: F1 (N) -> pixel coordinates of vertices P2 and P3.
+TABLE3_P2_P3 = {
+    0: ((484, 669), (922, 663)), 1: ((485, 669), (923, 662)), 2: ((487, 669), (924, 661)),
+    3: ((488, 670), (926, 660)), 4: ((490, 670), (927, 659)), 5: ((491, 671), (929, 658)),
+    6: ((493, 671), (931, 657)), 7: ((495, 671), (932, 655)), 8: ((497, 672), (934, 654)),
+    9: ((499, 672), (936, 652)), 10: ((500, 672), (938, 651)),
+}
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Run the paper's section 4.1 trial on the model of the configured rig."""
+    rig = load_rig(args.config or config_file('rig.yaml'))
+    model = rig.grasp_model()
+    stiffness = model.stiffness(rig.grasp_force)
+    base_angle = _edge_angle_deg(*TABLE3_P2_P3[0])
+    rows = []
+    for f1 in range(0, 11):
+        d = stiffness.displacement(rig.external_wrench(float(f1)))
+        measured = abs(_edge_angle_deg(*TABLE3_P2_P3[f1]) - base_angle)
+        rows.append((f1, float(d[0] * 1e3), float(math.degrees(d[4])),
+                     float(math.degrees(d[5])), float(math.degrees(np.linalg.norm(d[3:]))),
+                     measured))
+    state = model.contact_states(rig.grasp_force)[0]
+    print(f"softgrip demo: the paper's section 4.1 trial on the stiffness model "
+          f'(grasp {rig.grasp_force:g} N, {rig.fingertips[0].diameter * 1e3:g} mm fingertips, '
+          f'source {rig.source}, m={rig.m}, n={rig.n}, contact area {state.area * 1e4:.3f} cm^2)')
+    print(f'F1 along {rig.external_force.direction.tolist()} at '
+          f'{rig.external_force.point.tolist()} m (object frame)\n')
+    print(format_table(('F1 N', 'dx mm', 'thy deg', 'thz deg', '|th| deg',
+                        'Table 3 edge deg'), rows))
+    slope_model = rows[-1][4] / 10.0
+    slope_paper = rows[-1][5] / 10.0
+    print(f"\nrotation per newton: model {slope_model:.4f} deg/N, paper's images "
+          f'{slope_paper:.4f} deg/N (edge P2-P3; the paper gives neither camera axis nor the '
+          f'exact F1 geometry, so this compares magnitudes only)')
+    print('the fake rig and the recorded trial replace this model-only demo as they land')
+    return 0
+
+
+def cmd_config_path(args: argparse.Namespace) -> int:
+    """Print where an installed config file is, for copying and editing."""
+    print(config_file(args.name))
+    return 0
+
+
+def strip_ros_args(argv: Sequence[str]) -> list[str]:
+    """Drop ROS arguments (``--ros-args ... [--]``), which `ros2 run` and launch may append."""
+    kept: list[str] = []
+    in_ros_args = False
+    for arg in argv:
+        if arg == '--ros-args':
+            in_ros_args = True
+        elif in_ros_args and arg == '--':
+            in_ros_args = False
+        elif not in_ros_args:
+            kept.append(arg)
+    return kept
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of the softgrip command."""
+    parser = _Parser(prog=PROG, description='softgrip_ros user command')
+    parser.add_argument('--version', action='version', version=f'{PROG} {__version__}')
+    commands = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
+
+    model = commands.add_parser('model', help='contact and grasp stiffness what-if studies')
+    model_commands = model.add_subparsers(dest='model_command', required=True,
+                                          parser_class=_Parser)
+
+    def layout(p: argparse.ArgumentParser) -> None:
+        p.add_argument('--m', type=_int_at_least(3), required=True, help='points per circle')
+        p.add_argument('--n', type=_int_at_least(1), required=True, help='concentric circles')
+        p.add_argument('--area', type=positive_float, required=True,
+                       help='contact area in m^2')
+        p.add_argument('--json', action='store_true', help='print JSON')
+
+    psi = model_commands.add_parser('psi', help='stiffness coefficients psi (m^2)')
+    layout(psi)
+    psi.set_defaults(func=cmd_psi)
+
+    contact_cmd = model_commands.add_parser('contact', help='contact stiffness K_c (6x6, SI)')
+    layout(contact_cmd)
+    for axis in ('kx', 'ky', 'kz'):
+        contact_cmd.add_argument(f'--{axis}', type=finite_float, required=True,
+                                 help=f'whole-patch {axis[1]} stiffness, N/m')
+    contact_cmd.set_defaults(func=cmd_contact)
+
+    grasp = model_commands.add_parser('grasp', help='forward prediction for an external force')
+    grasp.add_argument('--config', help='rig description (default: the installed rig.yaml)')
+    grasp.add_argument('--force', type=finite_float, nargs=3, required=True,
+                       metavar=('FX', 'FY', 'FZ'), help='external force, N, object frame')
+    grasp.add_argument('--at', type=finite_float, nargs=3, required=True,
+                       metavar=('X', 'Y', 'Z'), help='point of application, m, object frame')
+    grasp.add_argument('--grasp-force', type=positive_float,
+                       help="grasp force, N (default: the rig file's)")
+    grasp.add_argument('--json', action='store_true', help='print JSON')
+    grasp.set_defaults(func=cmd_grasp)
+
+    config = commands.add_parser('config', help='installed configuration files')
+    config_commands = config.add_subparsers(dest='config_command', required=True,
+                                            parser_class=_Parser)
+    path = config_commands.add_parser('path', help='print the path of an installed config file')
+    path.add_argument('name', nargs='?', default='rig.yaml', help='file name (default rig.yaml)')
+    path.set_defaults(func=cmd_config_path)
+
+    demo = commands.add_parser('demo', help="the paper's trial on the fake rig")
+    demo.add_argument('--config', help='rig description (default: the installed rig.yaml)')
+    demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the softgrip command; return its exit status."""
+    args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
+    try:
+        return args.func(args)
+    except SoftgripError as exc:
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # A reader such as `head` went away; nothing is lost and nothing to report.
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,262 @@
+"""Grasp stiffness of several soft contacts on one rigid object, forward and inverse.
+
+Conventions, held by tests:
+
+* Object frame: origin at the object's centre; a contact frame has its origin at the centre
+  of the patch, z along the normal into the object, x and y tangential (columns of ``R``).
+* Wrench transform from a contact frame to the object frame, ordering [force; moment]:
+  ``T = [[R, 0], [P R, R]]`` with ``P`` the cross-product matrix of the contact position.
+  A displacement screw of the object [d; theta] seen at the contact is ``T^T D``, so
+  ``K_G = sum_k T_k K_c,k T_k^T`` and ``W = K_G D`` for a small external wrench ``W``.
+* Contact forces on the object, in each contact frame: the grasp preload along +z minus the
+  elastic part ``K_c,k T_k^T D``.
+* The model is linear (small displacements); :func:`pose_from_displacement` reads the rotation
+  part of ``D`` as a rotation vector.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.spatial.transform import Rotation
+
+from softgrip_ros.errors import ConfigError, UnobservableError
+
+FloatArray = NDArray[np.float64]
+
+#: Above this condition number a least-squares answer would be mostly noise.
+DEFAULT_MAX_CONDITION = 1.0e6
+
+
+def skew(v: ArrayLike) -> FloatArray:
+    """Return the cross-product matrix of a 3-vector: ``skew(a) @ b == a x b``."""
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def finite_vector(name: str, value: ArrayLike, size: int = 3) -> FloatArray:
+    """Return ``value`` as a float vector of ``size`` finite entries, or raise ConfigError."""
+    try:
+        vec = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name} must be {size} numbers, got {value!r}') from None
+    if vec.size != size or not np.all(np.isfinite(vec)):
+        raise ConfigError(f'{name} must be {size} finite numbers, got {value!r}')
+    return vec
+
+
+@dataclass(frozen=True)
+class ContactFrame:
+    """Pose of a contact frame in the object frame: position (m) and axes as columns of R."""
+
+    position: FloatArray
+    rotation: FloatArray
+
+    @classmethod
+    def from_normal(cls, position: ArrayLike, normal: ArrayLike,
+                    tangent: ArrayLike) -> ContactFrame:
+        """Build a frame from its normal (into the object) and a tangential x direction.
+
+        The tangent is made orthogonal to the normal, so a slightly skewed one is accepted;
+        one parallel to the normal is refused.
+        """
+        p = finite_vector('contact position', position)
+        z = finite_vector('contact normal', normal)
+        t = finite_vector('contact tangent', tangent)
+        z_norm = np.linalg.norm(z)
+        if z_norm < 1e-12:
+            raise ConfigError('contact normal must not be the zero vector')
+        z = z / z_norm
+        x = t - z * (t @ z)
+        x_norm = np.linalg.norm(x)
+        if x_norm < 1e-6 * max(np.linalg.norm(t), 1e-300):
+            raise ConfigError('contact tangent must not be parallel to the normal')
+        x = x / x_norm
+        y = np.cross(z, x)
+        return cls(p, np.column_stack([x, y, z]))
+
+    def wrench_transform(self) -> FloatArray:
+        """Return T (6x6) mapping a wrench in this contact frame to the object frame."""
+        t = np.zeros((6, 6))
+        t[:3, :3] = self.rotation
+        t[3:, 3:] = self.rotation
+        t[3:, :3] = skew(self.position) @ self.rotation
+        return t
+
+
+def grasp_stiffness(frames: Sequence[ContactFrame],
+                    contact_stiffnesses: Sequence[ArrayLike]) -> FloatArray:
+    """Return K_G = sum_k T_k K_c,k T_k^T (6x6) in the object frame."""
+    if len(frames) != len(contact_stiffnesses) or not frames:
+        raise ConfigError('need one contact stiffness per contact frame, and at least one')
+    k_g = np.zeros((6, 6))
+    for frame, k_c in zip(frames, contact_stiffnesses):
+        t = frame.wrench_transform()
+        k_g += t @ np.asarray(k_c, dtype=float) @ t.T
+    return k_g
+
+
+def force_wrench(force: ArrayLike, at: ArrayLike) -> FloatArray:
+    """Return the wrench [F; r x F] (object frame) of a force F applied at point r."""
+    f = finite_vector('force', force)
+    r = finite_vector('point of application', at)
+    return np.concatenate([f, np.cross(r, f)])
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    """Predicted pose of the object relative to its unloaded pose."""
+
+    position: FloatArray
+    quaternion_xyzw: FloatArray
+    rotation_vector: FloatArray
+
+
+def pose_from_displacement(displacement: ArrayLike) -> ObjectPose:
+    """Return the pose reached by a small displacement screw [d; theta]."""
+    d = finite_vector('displacement screw', displacement, 6)
+    rotation = Rotation.from_rotvec(d[3:])
+    return ObjectPose(d[:3].copy(), rotation.as_quat(), d[3:].copy())
+
+
+@dataclass(frozen=True)
+class ForceEstimate:
+    """An external force inferred from a measured rotation of the object.
+
+    ``condition`` is the condition number of the rotation-from-force map that was inverted
+    (1 for a known direction), ``residual`` the rotation (rad) the force leaves unexplained.
+    """
+
+    force: FloatArray
+    condition: float
+    residual: float
+
+
+class ForceInverter:
+    """Infers the external force at a fixed point from object rotations, cheaply per update.
+
+    With ``direction`` given only the magnitude is unknown (3 equations, 1 unknown, least
+    squares). Without it the full force vector is solved for, which a symmetric grasp cannot
+    observe: a force through the object's centre turns nothing, and such a geometry is refused.
+    """
+
+    def __init__(self, compliance: FloatArray, at: ArrayLike, direction: ArrayLike | None = None,
+                 max_condition: float = DEFAULT_MAX_CONDITION) -> None:
+        r = finite_vector('point of application', at)
+        # Rotation per unit force at r: theta = C[3:, :3] F + C[3:, 3:] (r x F).
+        rotation_map = compliance[3:, :3] + compliance[3:, 3:] @ skew(r)
+        scale = float(np.linalg.norm(rotation_map))
+        if scale == 0.0:
+            raise UnobservableError('a force at this point does not rotate the object at all')
+        if direction is None:
+            self._direction = None
+            self.condition = float(np.linalg.cond(rotation_map))
+            if not math.isfinite(self.condition) or self.condition > max_condition:
+                raise UnobservableError(
+                    f'the rotation does not determine a force at {r.tolist()} (condition '
+                    f'number {self.condition:.3g} > {max_condition:.3g}); give its direction')
+            self._solve = np.linalg.inv(rotation_map)
+            self._map = rotation_map
+        else:
+            u = finite_vector('force direction', direction)
+            norm = np.linalg.norm(u)
+            if norm < 1e-12:
+                raise ConfigError('force direction must not be the zero vector')
+            u = u / norm
+            column = rotation_map @ u
+            if np.linalg.norm(column) < 1e-9 * scale:
+                raise UnobservableError(
+                    f'a force along {u.tolist()} at {r.tolist()} does not rotate the object')
+            self._direction = u
+            self.condition = 1.0
+            # Least squares for one unknown: f = a . theta / |a|^2.
+            self._solve = (column / (column @ column))[None, :]
+            self._map = column[:, None]
+
+    def solve(self, rotation: ArrayLike) -> ForceEstimate:
+        """Return the force that best explains a measured rotation vector (rad)."""
+        theta = finite_vector('rotation', rotation)
+        x = self._solve @ theta
+        residual = float(np.linalg.norm(theta - self._map @ x))
+        force = x if self._direction is None else x[0] * self._direction
+        return ForceEstimate(force, self.condition, residual)
+
+
+@dataclass(frozen=True)
+class GraspPrediction:
+    """Forward result: displacement screw, predicted pose and per-contact wrenches."""
+
+    displacement: FloatArray
+    pose: ObjectPose
+    contact_wrenches: FloatArray
+    contact_wrenches_object: FloatArray
+
+
+class GraspStiffness:
+    """K_G of a grasp, factorised once for repeated forward and inverse use.
+
+    Raises UnobservableError when K_G is singular: the contacts do not restrain every motion,
+    so no finite displacement answers an arbitrary wrench.
+    """
+
+    def __init__(self, frames: Sequence[ContactFrame], contact_stiffnesses: Sequence[ArrayLike],
+                 preloads: ArrayLike | None = None, *, matrix: FloatArray | None = None,
+                 transforms: FloatArray | None = None) -> None:
+        # matrix and transforms let a caller that already holds them (GraspModel rebuilding
+        # K_G for each new grasp force) skip recomputing them.
+        self.frames = tuple(frames)
+        self.contact_stiffnesses = np.asarray(contact_stiffnesses, dtype=float)
+        self.matrix = (grasp_stiffness(self.frames, self.contact_stiffnesses)
+                       if matrix is None else matrix)
+        count = len(self.frames)
+        self.preloads = (np.zeros(count) if preloads is None
+                         else finite_vector('preloads', preloads, count))
+        self._transforms = (np.array([frame.wrench_transform() for frame in self.frames])
+                            if transforms is None else transforms)
+        try:
+            factor = cho_factor(self.matrix)
+        except LinAlgError:
+            raise UnobservableError(
+                'the grasp stiffness is singular: the contacts do not restrain every motion'
+            ) from None
+        self.compliance = cho_solve(factor, np.eye(6))
+
+    def displacement(self, wrench: ArrayLike) -> FloatArray:
+        """Return the displacement screw D = K_G^-1 W for an external wrench (object frame)."""
+        return self.compliance @ finite_vector('wrench', wrench, 6)
+
+    def contact_wrenches(self, displacement: ArrayLike) -> FloatArray:
+        """Return each contact's wrench on the object in its own frame, shape (k, 6)."""
+        d = finite_vector('displacement screw', displacement, 6)
+        local = np.einsum('kji,j->ki', self._transforms, d)
+        elastic = np.einsum('kij,kj->ki', self.contact_stiffnesses, local)
+        wrenches = -elastic
+        wrenches[:, 2] += self.preloads
+        return wrenches
+
+    def predict(self, force: ArrayLike, at: ArrayLike) -> GraspPrediction:
+        """Return the forward prediction for an external force applied at a point."""
+        return self.predict_wrench(force_wrench(force, at))
+
+    def predict_wrench(self, wrench: ArrayLike) -> GraspPrediction:
+        """Return the forward prediction for a full external wrench (object frame)."""
+        d = self.displacement(wrench)
+        local = self.contact_wrenches(d)
+        world = np.einsum('kij,kj->ki', self._transforms, local)
+        return GraspPrediction(d, pose_from_displacement(d), local, world)
+
+    def inverter(self, at: ArrayLike, direction: ArrayLike | None = None,
+                 max_condition: float = DEFAULT_MAX_CONDITION) -> ForceInverter:
+        """Return a ForceInverter for forces at ``at`` (optionally along ``direction``)."""
+        return ForceInverter(self.compliance, at, direction, max_condition)
+
+    def infer_force(self, rotation: ArrayLike, at: ArrayLike,
+                    direction: ArrayLike | None = None,
+                    max_condition: float = DEFAULT_MAX_CONDITION) -> ForceEstimate:
+        """Return the external force at ``at`` that explains a measured rotation (rad)."""
+        return self.inverter(at, direction, max_condition).solve(rotation)

@@ -1,0 +1,335 @@
+"""The rig description (config/rig.yaml) and the grasp model it defines.
+
+One file describes the rig for the model library, the CLI, the nodes and the fake rig alike.
+Loading validates every key the model owns and names the bad one in a one-line ConfigError,
+e.g. ``rig.yaml: fingertips[1].diameter: must be a finite number > 0, got -0.02``.
+
+Layout of the default rig (the paper's section 4, Fig. 5): the object frame sits at the cube's
+centre with z up; the fingertips press the centres of the -x and +x faces (normals into the
+cube), and linear motor 2 pushes a vertex along -x, the direction in which the paper's
+displacement screws show x, theta_y and theta_z but no y or theta_x.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+import math
+from pathlib import Path
+import re
+from typing import Any
+
+import numpy as np
+import yaml
+
+from softgrip_ros.errors import ConfigError
+from softgrip_ros.model.contact import (
+    PatchStiffness,
+    closed_form_diagonal,
+    reference_patch,
+    stiffness_coefficients_closed_form,
+)
+from softgrip_ros.model.grasp import ContactFrame, FloatArray, GraspStiffness, force_wrench
+from softgrip_ros.model.hertz import RIGID, HemisphereContact, Material
+
+STIFFNESS_SOURCES = ('material', 'reference')
+#: Top-level sections of rig.yaml; the ones other than the model's belong to the device and
+#: fake-rig layers, which validate them themselves.
+TOP_LEVEL_KEYS = {'object', 'contact_model', 'fingertips', 'grasp_force', 'external_force',
+                  'motors', 'load_cells', 'imu'}
+
+
+@dataclass(frozen=True)
+class FingertipSpec:
+    """One fingertip as rig.yaml describes it (SI units, object frame)."""
+
+    name: str
+    frame: ContactFrame
+    geometry: HemisphereContact
+
+    @property
+    def diameter(self) -> float:
+        """Return the fingertip's diameter (m)."""
+        return 2.0 * self.geometry.radius
+
+
+@dataclass(frozen=True)
+class ExternalForceSpec:
+    """Where the external force F1 acts (object frame, m) and along what unit direction."""
+
+    point: FloatArray
+    direction: FloatArray
+
+
+@dataclass(frozen=True)
+class ContactState:
+    """One contact at a given grasp force: its patch area (m^2), stiffnesses and validity."""
+
+    area: float
+    patch: PatchStiffness
+    indentation: float | None
+    beyond_validity: bool
+
+
+class GraspModel:
+    """Grasp stiffness as an explicit, cheap function of the grasp force.
+
+    Every contact uses the concentric layout, whose contact stiffness has the closed form
+    diag(Kx, Ky, Kz, psi Kz, psi Kz, psi (Kx + Ky)) (held against S diag(k) S^T by tests), so a
+    new grasp force costs a Hertz evaluation per contact and one small tensor contraction.
+    """
+
+    def __init__(self, fingertips: tuple[FingertipSpec, ...], m: int, n: int,
+                 source: str = 'material', contact_area: float | None = None) -> None:
+        if source not in STIFFNESS_SOURCES:
+            raise ConfigError(
+                f'stiffness source must be one of {STIFFNESS_SOURCES}, got {source!r}')
+        stiffness_coefficients_closed_form(n, 1.0)  # validates n
+        if isinstance(m, bool) or not isinstance(m, int) or m < 3:
+            raise ConfigError(f'm must be an integer >= 3, got {m!r}')
+        self.fingertips = fingertips
+        self.m = m
+        self.n = n
+        self.source = source
+        self.contact_area = contact_area
+        self.frames = tuple(tip.frame for tip in fingertips)
+        self._transforms = np.array([frame.wrench_transform() for frame in self.frames])
+        # K_G = sum_k sum_i d_ki t_ki t_ki^T for diagonal K_c,k with t_ki the columns of T_k.
+        self._outer = np.einsum('kai,kbi->kiab', self._transforms, self._transforms)
+        self._psi_per_area = (n + 1) / (4.0 * math.pi * n)
+
+    def contact_states(self, grasp_force: float) -> tuple[ContactState, ...]:
+        """Return each contact's area, patch stiffness and validity at this grasp force."""
+        states = []
+        for tip in self.fingertips:
+            if self.contact_area is None:
+                hertz = tip.geometry.at_force(grasp_force)
+                area, indentation, beyond = hertz.area, hertz.indentation, hertz.beyond_validity
+            else:
+                area, indentation, beyond = self.contact_area, None, False
+            if self.source == 'reference':
+                patch = reference_patch(area)
+            else:
+                radius = math.sqrt(area / math.pi)
+                kt = 8.0 * tip.geometry.g_star * radius
+                patch = PatchStiffness(kt, kt, 2.0 * tip.geometry.e_star * radius)
+            states.append(ContactState(area, patch, indentation, beyond))
+        return tuple(states)
+
+    def stiffness(self, grasp_force: float) -> GraspStiffness:
+        """Return the factorised grasp stiffness at a grasp force (N) shared by all contacts."""
+        states = self.contact_states(grasp_force)
+        diagonals = np.empty((len(states), 6))
+        for row, state in enumerate(states):
+            psi = self._psi_per_area * state.area
+            p = state.patch
+            diagonals[row] = (p.kx, p.ky, p.kz, psi * p.kz, psi * p.kz, psi * (p.kx + p.ky))
+        matrix = np.einsum('ki,kiab->ab', diagonals, self._outer)
+        contact_stiffnesses = np.zeros((len(states), 6, 6))
+        index = np.arange(6)
+        contact_stiffnesses[:, index, index] = diagonals
+        return GraspStiffness(self.frames, contact_stiffnesses,
+                              np.full(len(states), float(grasp_force)),
+                              matrix=matrix, transforms=self._transforms)
+
+    def contact_diagonal(self, grasp_force: float) -> FloatArray:
+        """Return the closed-form diagonal of each contact stiffness, shape (k, 6)."""
+        return np.array([
+            closed_form_diagonal(stiffness_coefficients_closed_form(self.n, s.area), s.patch)
+            for s in self.contact_states(grasp_force)])
+
+
+@dataclass(frozen=True)
+class RigDescription:
+    """The validated contents of rig.yaml that the model uses."""
+
+    edge_length: float
+    mass: float
+    object_material: Material
+    fingertips: tuple[FingertipSpec, ...]
+    m: int
+    n: int
+    source: str
+    contact_area: float | None
+    grasp_force: float
+    external_force: ExternalForceSpec
+    raw: Mapping[str, Any]
+
+    def grasp_model(self) -> GraspModel:
+        """Return the grasp model this rig defines."""
+        return GraspModel(self.fingertips, self.m, self.n, self.source, self.contact_area)
+
+    def external_wrench(self, magnitude: float) -> FloatArray:
+        """Return the wrench of F1 with this magnitude (N) at its configured point."""
+        return force_wrench(magnitude * self.external_force.direction, self.external_force.point)
+
+
+class _Yaml12FloatLoader(yaml.SafeLoader):
+    """A safe loader that reads 1e6 and 1.0e6 as floats, as YAML 1.2 and ROS params files do.
+
+    PyYAML follows YAML 1.1, where an exponent needs a sign (1.0e+6), so 1.0e6 would silently
+    become the string '1.0e6'.
+    """
+
+
+_Yaml12FloatLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X),
+    list('-+0123456789.'))
+
+
+def safe_load_yaml(text: str):
+    """Parse YAML safely, reading 1.0e6-style numbers as floats."""
+    return yaml.load(text, Loader=_Yaml12FloatLoader)
+
+
+class _Reader:
+    """Walks the YAML tree, keeping the path of keys for error messages."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, path: str, message: str) -> ConfigError:
+        return ConfigError(f'{self.source}: {path}: {message}')
+
+    def mapping(self, value: Any, path: str, allowed: set[str]) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.fail(path, f'must be a mapping, got {type(value).__name__}')
+        unknown = sorted(str(k) for k in value if k not in allowed)
+        if unknown:
+            raise self.fail(f'{path}.{unknown[0]}' if path else unknown[0],
+                            f'unknown key (expected one of: {", ".join(sorted(allowed))})')
+        return value
+
+    def require(self, table: Mapping[str, Any], key: str, path: str) -> Any:
+        if key not in table:
+            raise self.fail(self.join(path, key), 'missing')
+        return table[key]
+
+    @staticmethod
+    def join(path: str, key: str) -> str:
+        return f'{path}.{key}' if path else key
+
+    def number(self, table: Mapping[str, Any], key: str, path: str, *, positive: bool = True,
+               default: float | None = None, allow_inf: bool = False) -> float:
+        where = self.join(path, key)
+        value = table.get(key, default)
+        if value is None:
+            raise self.fail(where, 'missing')
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(where, f'must be a number, got {value!r}')
+        value = float(value)
+        if math.isnan(value) or (math.isinf(value) and not allow_inf):
+            raise self.fail(where, f'must be a finite number, got {value!r}')
+        if positive and value <= 0.0:
+            raise self.fail(where, f'must be a number > 0, got {value!r}')
+        return value
+
+    def integer(self, table: Mapping[str, Any], key: str, path: str, minimum: int) -> int:
+        where = self.join(path, key)
+        value = self.require(table, key, path)
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise self.fail(where, f'must be an integer >= {minimum}, got {value!r}')
+        return value
+
+    def vector(self, table: Mapping[str, Any], key: str, path: str) -> FloatArray:
+        where = self.join(path, key)
+        value = self.require(table, key, path)
+        if (not isinstance(value, list) or len(value) != 3
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
+                or not all(math.isfinite(v) for v in value)):
+            raise self.fail(where, f'must be a list of 3 finite numbers, got {value!r}')
+        return np.array(value, dtype=float)
+
+    def material(self, table: Mapping[str, Any], path: str, rigid_default: bool) -> Material:
+        modulus = table.get('youngs_modulus')
+        if modulus is None and rigid_default:
+            modulus = math.inf
+        modulus = self.number({'youngs_modulus': modulus}, 'youngs_modulus', path,
+                              allow_inf=rigid_default)
+        ratio = self.number(table, 'poisson_ratio', path, positive=False,
+                            default=RIGID.poisson_ratio if rigid_default else None)
+        if not -1.0 < ratio <= 0.5:
+            raise self.fail(self.join(path, 'poisson_ratio'), f'must be in (-1, 0.5], got {ratio}')
+        return Material(modulus, ratio)
+
+
+def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
+    """Validate a rig description already parsed from YAML."""
+    r = _Reader(source)
+    top = r.mapping(data, '', TOP_LEVEL_KEYS)
+    obj = r.mapping(r.require(top, 'object', ''), 'object',
+                    {'edge_length', 'mass', 'youngs_modulus', 'poisson_ratio'})
+    edge = r.number(obj, 'edge_length', 'object')
+    mass = r.number(obj, 'mass', 'object')
+    object_material = r.material(obj, 'object', rigid_default=True)
+
+    model = r.mapping(r.require(top, 'contact_model', ''), 'contact_model',
+                      {'source', 'm', 'n', 'contact_area'})
+    source_name = model.get('source', 'material')
+    if source_name not in STIFFNESS_SOURCES:
+        raise r.fail('contact_model.source',
+                     f'must be one of {", ".join(STIFFNESS_SOURCES)}, got {source_name!r}')
+    m = r.integer(model, 'm', 'contact_model', 3)
+    n = r.integer(model, 'n', 'contact_model', 1)
+    area = (None if model.get('contact_area') is None
+            else r.number(model, 'contact_area', 'contact_model'))
+
+    tips_raw = r.require(top, 'fingertips', '')
+    if not isinstance(tips_raw, list) or not tips_raw:
+        raise r.fail('fingertips', 'must be a non-empty list of fingertips')
+    tips = []
+    names = set()
+    for index, raw in enumerate(tips_raw):
+        path = f'fingertips[{index}]'
+        tip = r.mapping(raw, path, {'name', 'position', 'normal', 'tangent', 'diameter',
+                                    'thickness', 'youngs_modulus', 'poisson_ratio'})
+        name = tip.get('name', f'fingertip{index}')
+        if not isinstance(name, str) or not name or name in names:
+            raise r.fail(f'{path}.name', f'must be a unique non-empty string, got {name!r}')
+        names.add(name)
+        diameter = r.number(tip, 'diameter', path)
+        thickness = r.number(tip, 'thickness', path, default=diameter / 2.0)
+        try:
+            frame = ContactFrame.from_normal(r.vector(tip, 'position', path),
+                                             r.vector(tip, 'normal', path),
+                                             r.vector(tip, 'tangent', path))
+        except ConfigError as exc:
+            raise r.fail(path, str(exc)) from None
+        geometry = HemisphereContact(diameter / 2.0, thickness,
+                                     r.material(tip, path, rigid_default=False), object_material)
+        tips.append(FingertipSpec(name, frame, geometry))
+
+    grasp_force = r.number(top, 'grasp_force', '')
+    ext = r.mapping(r.require(top, 'external_force', ''), 'external_force',
+                    {'point', 'direction'})
+    point = r.vector(ext, 'point', 'external_force')
+    direction = r.vector(ext, 'direction', 'external_force')
+    norm = float(np.linalg.norm(direction))
+    if norm == 0.0:
+        raise r.fail('external_force.direction', 'must not be the zero vector')
+    return RigDescription(edge, mass, object_material, tuple(tips), m, n, source_name, area,
+                          grasp_force, ExternalForceSpec(point, direction / norm), top)
+
+
+def load_rig(path: str | Path) -> RigDescription:
+    """Read and validate a rig description file; every failure is one ConfigError line."""
+    file = Path(path)
+    try:
+        text = file.read_text(encoding='utf-8')
+    except OSError as exc:
+        raise ConfigError(f'cannot read rig description {file}: {exc.strerror}') from None
+    except UnicodeDecodeError:
+        raise ConfigError(f'{file}: not a UTF-8 text file') from None
+    try:
+        data = safe_load_yaml(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or 'invalid YAML'
+        raise ConfigError(f'{file}: {problem}{where}') from None
+    return parse_rig(data, file.name)

@@ -1,0 +1,1 @@
+"""The ROS 2 shell: one thin module per executable (parameters, topics, calls into the core)."""

@@ -1,0 +1,47 @@
+"""Bad set-up is loud: tools/make-venv stops with one line and never leaves a passing stamp."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / 'tools/make-venv'
+
+
+def run_bootstrap(tmp_path: Path, **env: str) -> subprocess.CompletedProcess:
+    full_env = {**os.environ, 'VENV': str(tmp_path / 'venv'), **env}
+    return subprocess.run(['sh', str(SCRIPT)], cwd=ROOT, env=full_env, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_a_missing_python_is_named_in_one_line(tmp_path):
+    result = run_bootstrap(tmp_path, PYTHON='python3-that-does-not-exist')
+    assert result.returncode == 1
+    assert result.stderr.count('\n') == 1
+    assert 'python3-that-does-not-exist not found' in result.stderr
+    assert not (tmp_path / 'venv').exists()
+
+
+def test_a_failed_download_leaves_no_stamp_and_says_so(tmp_path):
+    # No index and no config files: pip cannot find anything, as on a machine offline.
+    result = run_bootstrap(tmp_path, PYTHON=sys.executable, PIP_NO_INDEX='1',
+                           PIP_CONFIG_FILE=os.devnull, PIP_FIND_LINKS='')
+    assert result.returncode == 1
+    error_lines = [line for line in result.stderr.splitlines() if line]
+    assert len(error_lines) == 1
+    assert 'pip could not install requirements.txt' in error_lines[0]
+    assert not (tmp_path / 'venv/.softgrip-installed').exists()
+
+
+def test_the_venv_in_use_is_up_to_date_so_make_reuses_it():
+    stamp = Path(sys.prefix) / '.softgrip-installed'
+    if Path(sys.prefix) != ROOT / '.venv':
+        # Running under another interpreter (a colcon test on a ROS machine): nothing to reuse.
+        assert not stamp.exists() or stamp.is_file()
+        return
+    result = subprocess.run(['make', '-q', '.venv/.softgrip-installed'], cwd=ROOT,
+                            capture_output=True, text=True)
+    assert result.returncode == 0, 'make would rebuild .venv on the next run'

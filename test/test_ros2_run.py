@@ -1,0 +1,73 @@
+"""`ros2 run softgrip_ros <exe>` works, proven without the ros2 command line.
+
+The ros2 CLI is not installable from PyPI, so this does what `ros2 run` does: colcon-build the
+package into a fresh workspace, source its setup script, find the package's prefix through the
+ament index, and start ``<prefix>/lib/softgrip_ros/<exe>`` with ROS arguments appended.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+
+import pytest
+from test_package import console_scripts
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope='module')
+def workspace(tmp_path_factory):
+    ws = tmp_path_factory.mktemp('colcon_ws')
+    colcon = shutil.which('colcon', path=str(BIN)) or shutil.which('colcon')
+    assert colcon, 'colcon is not installed in the test environment'
+    build = subprocess.run(
+        [colcon, '--log-base', str(ws / 'log'), 'build', '--base-paths', str(ROOT),
+         '--build-base', str(ws / 'build'), '--install-base', str(ws / 'install')],
+        cwd=ws, capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stdout + build.stderr
+    sourced = subprocess.run(
+        ['sh', '-c', f'. "{ws}/install/setup.sh" && env -0'],
+        capture_output=True, check=True, timeout=60)
+    env = dict(item.split('=', 1) for item in sourced.stdout.decode().split('\0') if '=' in item)
+    return ws, env
+
+
+def ros2run_resolve(env: dict[str, str], package: str, exe: str) -> Path:
+    """Find an executable as ros2run does: ament index prefix, then lib/<package>/<exe>."""
+    code = ('from ament_index_python.packages import get_package_prefix\n'
+            f'print(get_package_prefix({package!r}))')
+    prefix = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                            text=True, check=True).stdout.strip()
+    path = Path(prefix) / 'lib' / package / exe
+    assert path.is_file() and os.access(path, os.X_OK), f'{path} is not an executable'
+    return path
+
+
+def test_colcon_installs_every_executable_where_ros2_run_looks(workspace):
+    ws, env = workspace
+    for exe in console_scripts():
+        path = ros2run_resolve(env, 'softgrip_ros', exe)
+        assert path.is_relative_to(ws / 'install')
+
+
+def test_softgrip_runs_from_the_colcon_install_with_ros_args(workspace):
+    ws, env = workspace
+    exe = ros2run_resolve(env, 'softgrip_ros', 'softgrip')
+    ros_args = ['--ros-args', '-r', '__ns:=/rig', '-p', 'unused:=1']
+    where = subprocess.run([str(exe), 'config', 'path', *ros_args], env=env,
+                           capture_output=True, text=True, timeout=60)
+    assert where.returncode == 0, where.stderr
+    rig = Path(where.stdout.strip())
+    # The config comes from the installed share/ folder, found through the ament index.
+    assert rig == ws / 'install/softgrip_ros/share/softgrip_ros/config/rig.yaml'
+    psi = subprocess.run([str(exe), 'model', 'psi', '--m', '3', '--n', '1', '--area', '1e-4',
+                          '--json', *ros_args], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert psi.returncode == 0, psi.stderr
+    assert json.loads(psi.stdout)['psi_rx'] == pytest.approx(1.0e-4 / (2.0 * 3.141592653589793))
