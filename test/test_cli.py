@@ -1,0 +1,115 @@
+"""The softgrip command: the names scripts rely on, tables for people, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softgrip_ros import cli
+from softgrip_ros.model import contact
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(capsys, *argv):
+    try:
+        code = cli.main(list(argv))
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_psi_json_keys_and_values(capsys):
+    code, out, _ = run(capsys, 'model', 'psi', '--m', '3', '--n', '8', '--area', '1e-4', '--json')
+    assert code == 0
+    data = json.loads(out)
+    assert set(data) == {'psi_rx', 'psi_ry', 'psi_rz'}
+    assert data['psi_rx'] == pytest.approx(9 / (32 * math.pi) * 1e-4)
+    assert data['psi_rz'] == pytest.approx(2 * data['psi_rx'])
+
+
+def test_psi_table_has_units(capsys):
+    code, out, _ = run(capsys, 'model', 'psi', '--m', '4', '--n', '2', '--area', '1e-4')
+    assert code == 0
+    assert 'psi_rx' in out and 'm^2' in out
+
+
+def test_contact_json_is_the_screw_sum(capsys):
+    code, out, _ = run(capsys, 'model', 'contact', '--m', '3', '--n', '3', '--area', '1e-4',
+                       '--kx', '16700', '--ky', '16700', '--kz', '50000', '--json')
+    assert code == 0
+    k = np.array(json.loads(out)['K'])
+    expected = contact.patch_contact_stiffness(3, 3, 1e-4, contact.PatchStiffness(
+        16700, 16700, 50000))
+    assert k.shape == (6, 6) and k == pytest.approx(expected)
+
+
+def test_grasp_json_on_the_default_rig(capsys):
+    code, out, _ = run(capsys, 'model', 'grasp', '--force', '-2', '0', '0', '--at', '0.05',
+                       '0.05', '0.05', '--grasp-force', '40', '--json')
+    assert code == 0
+    data = json.loads(out)
+    assert data['grasp_force'] == 40
+    d = np.array(data['displacement'])
+    assert d.shape == (6,) and d[0] < 0 and d[4] < 0 and d[5] > 0
+    assert len(data['pose']['orientation_xyzw']) == 4
+    assert [c['name'] for c in data['contacts']] == ['moving', 'fixed']
+    assert sum(c['wrench_contact_frame'][2] for c in data['contacts']) == pytest.approx(80.0)
+
+
+def test_grasp_table_and_demo_print_units(capsys):
+    code, out, _ = run(capsys, 'model', 'grasp', '--force', '-1', '0', '0', '--at', '0.05',
+                       '0.05', '0.05')
+    assert code == 0 and 'displacement screw' in out and 'rad' in out
+    code, out, _ = run(capsys, 'demo')
+    assert code == 0 and 'deg/N' in out and 'Table 3' in out
+
+
+@pytest.mark.parametrize('argv, code, fragment', [
+    (['model', 'psi', '--m', '2', '--n', '1', '--area', '1e-4'], 2, '--m: must be >= 3'),
+    (['model', 'psi', '--m', '3', '--n', '0', '--area', '1e-4'], 2, '--n: must be >= 1'),
+    (['model', 'psi', '--m', '3', '--n', '1', '--area', '0'], 2, '--area: must be > 0'),
+    (['model', 'psi', '--m', '3', '--n', '1', '--area', 'nan'], 2, 'must be a finite number'),
+    (['model', 'psi', '--m', 'x', '--n', '1', '--area', '1'], 2, 'not an integer'),
+    (['model', 'contact', '--m', '3', '--n', '1', '--area', '1e-4', '--kx', '-1', '--ky', '1',
+      '--kz', '1'], 1, '--kx must be >= 0'),
+    (['model', 'grasp', '--force', '1', 'inf', '0', '--at', '0', '0', '0'], 2, 'finite'),
+    (['model', 'grasp', '--config', '/nonexistent.yaml', '--force', '1', '0', '0', '--at', '0',
+      '0', '0'], 1, 'cannot read rig description'),
+    (['model', 'frobnicate'], 2, 'invalid choice'),
+    ([], 2, 'required'),
+    (['config', 'path', '../setup.py'], 1, 'plain file name'),
+])
+def test_bad_input_is_one_line_without_traceback(capsys, argv, code, fragment):
+    got, out, err = run(capsys, *argv)
+    assert got == code
+    assert fragment in err
+    assert err.count('\n') == 1 and 'Traceback' not in err
+
+
+def test_one_soft_fingertip_alone_still_restrains_the_object(tmp_path):
+    rig = (ROOT / 'config/rig.yaml').read_text()
+    broken = tmp_path / 'one_tip.yaml'
+    start = rig.index('  - name: fixed')
+    end = rig.index('grasp_force:')
+    broken.write_text(rig[:start] + '\n' + rig[end:])
+    result = subprocess.run(
+        [sys.executable, '-m', 'softgrip_ros.cli', 'model', 'grasp', '--config', str(broken),
+         '--force', '-1', '0', '0', '--at', '0.05', '0.05', '0.05', '--json'],
+        capture_output=True, text=True)
+    # A soft contact has rotational stiffness too (unlike a point contact), so K_G is regular.
+    assert result.returncode == 0, result.stderr
+    assert len(json.loads(result.stdout)['contacts']) == 1
+
+
+def test_ros_args_are_ignored():
+    assert cli.strip_ros_args(['demo', '--ros-args', '-p', 'a:=1', '--', '--config', 'x']) == [
+        'demo', '--config', 'x']
+    assert cli.strip_ros_args(['--ros-args', '-r', '__ns:=/a']) == []
