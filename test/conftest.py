@@ -11,6 +11,8 @@ import os
 from pathlib import Path
 import tempfile
 
+from hypothesis import settings
+
 DOMAIN_RANGE = range(20, 101)
 _lock_handle = None
 
@@ -39,3 +41,9 @@ if 'SOFTGRIP_TEST_DOMAIN_ID' in os.environ:
     os.environ['ROS_DOMAIN_ID'] = os.environ['SOFTGRIP_TEST_DOMAIN_ID']
 else:
     os.environ['ROS_DOMAIN_ID'] = str(claim_domain_id())
+
+# No per-example deadline: that would be a wall-clock assertion on a shared, noisy machine.
+# CI runs a fixed set of examples so that a red run can be reproduced; locally they vary.
+settings.register_profile('default', deadline=None)
+settings.register_profile('ci', deadline=None, derandomize=True, print_blob=True)
+settings.load_profile('ci' if os.environ.get('CI') else 'default')

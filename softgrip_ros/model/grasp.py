@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.linalg import lapack
 from scipy.spatial.transform import Rotation
 
 from softgrip_ros.errors import ConfigError, UnobservableError
@@ -31,6 +31,8 @@ FloatArray = NDArray[np.float64]
 
 #: Above this condition number a least-squares answer would be mostly noise.
 DEFAULT_MAX_CONDITION = 1.0e6
+#: A rotation response below this fraction of the largest possible one is rounding noise.
+OBSERVABLE = 1.0e-9
 
 
 def skew(v: ArrayLike) -> FloatArray:
@@ -124,17 +126,32 @@ def pose_from_displacement(displacement: ArrayLike) -> ObjectPose:
     return ObjectPose(d[:3].copy(), rotation.as_quat(), d[3:].copy())
 
 
-@dataclass(frozen=True)
 class ForceEstimate:
     """An external force inferred from a measured rotation of the object.
 
+    The force is ``magnitude * direction`` (N; direction a unit vector in the object frame).
     ``condition`` is the condition number of the rotation-from-force map that was inverted
     (1 for a known direction), ``residual`` the rotation (rad) the force leaves unexplained.
+    One is made per estimator update, so the force vector is formed only when asked for.
     """
 
-    force: FloatArray
-    condition: float
-    residual: float
+    __slots__ = ('magnitude', 'direction', 'condition', 'residual')
+
+    def __init__(self, magnitude: float, direction: FloatArray, condition: float,
+                 residual: float) -> None:
+        self.magnitude = magnitude
+        self.direction = direction
+        self.condition = condition
+        self.residual = residual
+
+    @property
+    def force(self) -> FloatArray:
+        """Return the force vector (N, object frame)."""
+        return self.magnitude * self.direction
+
+    def __repr__(self) -> str:
+        return (f'ForceEstimate(force={self.force.tolist()}, condition={self.condition:.3g}, '
+                f'residual={self.residual:.3g})')
 
 
 class ForceInverter:
@@ -150,8 +167,11 @@ class ForceInverter:
         r = finite_vector('point of application', at)
         # Rotation per unit force at r: theta = C[3:, :3] F + C[3:, 3:] (r x F).
         rotation_map = compliance[3:, :3] + compliance[3:, 3:] @ skew(r)
-        scale = float(np.linalg.norm(rotation_map))
-        if scale == 0.0:
+        # What a unit force could turn the object by at most, if nothing cancelled: the yardstick
+        # for "does not rotate" below, so cancellation to rounding noise is caught.
+        scale = float(np.linalg.norm(compliance[3:, :3])
+                      + np.linalg.norm(compliance[3:, 3:]) * np.linalg.norm(r))
+        if np.linalg.norm(rotation_map) <= OBSERVABLE * scale:
             raise UnobservableError('a force at this point does not rotate the object at all')
         if direction is None:
             self._direction = None
@@ -160,8 +180,7 @@ class ForceInverter:
                 raise UnobservableError(
                     f'the rotation does not determine a force at {r.tolist()} (condition '
                     f'number {self.condition:.3g} > {max_condition:.3g}); give its direction')
-            self._solve = np.linalg.inv(rotation_map)
-            self._map = rotation_map
+            self._inverse = np.linalg.inv(rotation_map)
         else:
             u = finite_vector('force direction', direction)
             norm = np.linalg.norm(u)
@@ -169,22 +188,60 @@ class ForceInverter:
                 raise ConfigError('force direction must not be the zero vector')
             u = u / norm
             column = rotation_map @ u
-            if np.linalg.norm(column) < 1e-9 * scale:
+            if np.linalg.norm(column) <= OBSERVABLE * scale:
                 raise UnobservableError(
                     f'a force along {u.tolist()} at {r.tolist()} does not rotate the object')
             self._direction = u
             self.condition = 1.0
-            # Least squares for one unknown: f = a . theta / |a|^2.
-            self._solve = (column / (column @ column))[None, :]
-            self._map = column[:, None]
+            self._column_list = column.tolist()
+            self._column_sq = float(column @ column)
 
     def solve(self, rotation: ArrayLike) -> ForceEstimate:
         """Return the force that best explains a measured rotation vector (rad)."""
-        theta = finite_vector('rotation', rotation)
-        x = self._solve @ theta
-        residual = float(np.linalg.norm(theta - self._map @ x))
-        force = x if self._direction is None else x[0] * self._direction
-        return ForceEstimate(force, self.condition, residual)
+        theta = np.asarray(rotation, dtype=float)
+        if theta.shape != (3,):
+            raise ConfigError(f'rotation must be 3 numbers, got shape {theta.shape}')
+        if self._direction is None:
+            force = self._inverse @ theta
+            magnitude = float(np.linalg.norm(force))
+            if not math.isfinite(magnitude):
+                raise ConfigError('rotation must be finite')
+            direction = force / magnitude if magnitude > 0.0 else np.zeros(3)
+            # A square, well-conditioned system is solved exactly.
+            return ForceEstimate(magnitude, direction, self.condition, 0.0)
+        # One unknown, least squares: f = a.theta / |a|^2, and the unexplained part by
+        # Pythagoras, which saves forming theta - a f. Three-element dot products are cheaper
+        # in plain floats than as numpy calls, and this runs on every estimator update.
+        t0, t1, t2 = theta.tolist()
+        a0, a1, a2 = self._column_list
+        along = a0 * t0 + a1 * t1 + a2 * t2
+        total = t0 * t0 + t1 * t1 + t2 * t2
+        if not math.isfinite(total):
+            raise ConfigError('rotation must be finite')
+        magnitude = along / self._column_sq
+        residual = math.sqrt(max(total - magnitude * along, 0.0))
+        return ForceEstimate(magnitude, self._direction, self.condition, residual)
+
+
+def spd_inverse(matrix: FloatArray) -> FloatArray:
+    """Return the inverse of a symmetric positive-definite 6x6 matrix, through Cholesky.
+
+    Raises UnobservableError when the matrix is not positive definite: the contacts do not
+    restrain every motion. LAPACK directly, because scipy.linalg's wrappers cost more than the
+    factorisation at this size.
+    """
+    if not math.isfinite(matrix.sum()):
+        raise ConfigError('the grasp stiffness has non-finite entries')
+    factor, info = lapack.dpotrf(matrix, lower=False, clean=True)
+    if info != 0:
+        raise UnobservableError(
+            'the grasp stiffness is singular: the contacts do not restrain every motion')
+    upper, info = lapack.dpotri(factor, lower=False)
+    if info != 0:
+        raise UnobservableError('the grasp stiffness could not be inverted')
+    inverse = upper + upper.T
+    inverse.flat[::7] *= 0.5
+    return inverse
 
 
 @dataclass(frozen=True)
@@ -215,20 +272,24 @@ class GraspStiffness:
                        if matrix is None else matrix)
         count = len(self.frames)
         self.preloads = (np.zeros(count) if preloads is None
-                         else finite_vector('preloads', preloads, count))
+                         else np.asarray(preloads, dtype=float))
+        if self.preloads.shape != (count,) or not math.isfinite(self.preloads.sum()):
+            raise ConfigError(f'preloads must be {count} finite numbers, got {preloads!r}')
         self._transforms = (np.array([frame.wrench_transform() for frame in self.frames])
                             if transforms is None else transforms)
-        try:
-            factor = cho_factor(self.matrix)
-        except LinAlgError:
-            raise UnobservableError(
-                'the grasp stiffness is singular: the contacts do not restrain every motion'
-            ) from None
-        self.compliance = cho_solve(factor, np.eye(6))
+        self.compliance = spd_inverse(self.matrix)
 
     def displacement(self, wrench: ArrayLike) -> FloatArray:
         """Return the displacement screw D = K_G^-1 W for an external wrench (object frame)."""
-        return self.compliance @ finite_vector('wrench', wrench, 6)
+        w = np.asarray(wrench, dtype=float)
+        if w.shape != (6,):
+            raise ConfigError(f'wrench must be 6 numbers, got shape {w.shape}')
+        d = self.compliance @ w
+        # Any nan or inf in the wrench propagates into this sum; six floats are summed faster
+        # in Python than by a numpy reduction.
+        if not math.isfinite(sum(d.tolist())):
+            raise ConfigError('wrench must be finite')
+        return d
 
     def contact_wrenches(self, displacement: ArrayLike) -> FloatArray:
         """Return each contact's wrench on the object in its own frame, shape (k, 6)."""

@@ -24,8 +24,11 @@ import yaml
 
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.contact import (
+    REFERENCE_KX_PER_AREA,
+    REFERENCE_KY_PER_AREA,
+    REFERENCE_KZ_PER_AREA,
     PatchStiffness,
-    closed_form_diagonal,
+    check_positive,
     reference_patch,
     stiffness_coefficients_closed_form,
 )
@@ -94,9 +97,19 @@ class GraspModel:
         self.contact_area = contact_area
         self.frames = tuple(tip.frame for tip in fingertips)
         self._transforms = np.array([frame.wrench_transform() for frame in self.frames])
-        # K_G = sum_k sum_i d_ki t_ki t_ki^T for diagonal K_c,k with t_ki the columns of T_k.
-        self._outer = np.einsum('kai,kbi->kiab', self._transforms, self._transforms)
+        # K_G = sum_k sum_i d_ki t_ki t_ki^T for diagonal K_c,k with t_ki the columns of T_k,
+        # flattened so that a rebuild is one (6k) x (6k, 36) product.
+        count = len(self.frames)
+        self._outer = np.einsum('kai,kbi->kiab', self._transforms, self._transforms).reshape(
+            count * 6, 36)
         self._psi_per_area = (n + 1) / (4.0 * math.pi * n)
+        # Per tip: Hertz radius per cube root of force, 2 E*, 8 G*; hoisted out of the hot path.
+        self._tip_constants = tuple(
+            ((3.0 * tip.geometry.radius / (4.0 * tip.geometry.e_star)) ** (1.0 / 3.0),
+             2.0 * tip.geometry.e_star, 8.0 * tip.geometry.g_star)
+            for tip in fingertips)
+        if contact_area is not None:
+            check_positive('contact area', contact_area)
 
     def contact_states(self, grasp_force: float) -> tuple[ContactState, ...]:
         """Return each contact's area, patch stiffness and validity at this grasp force."""
@@ -117,26 +130,41 @@ class GraspModel:
         return tuple(states)
 
     def stiffness(self, grasp_force: float) -> GraspStiffness:
-        """Return the factorised grasp stiffness at a grasp force (N) shared by all contacts."""
-        states = self.contact_states(grasp_force)
-        diagonals = np.empty((len(states), 6))
-        for row, state in enumerate(states):
-            psi = self._psi_per_area * state.area
-            p = state.patch
-            diagonals[row] = (p.kx, p.ky, p.kz, psi * p.kz, psi * p.kz, psi * (p.kx + p.ky))
-        matrix = np.einsum('ki,kiab->ab', diagonals, self._outer)
-        contact_stiffnesses = np.zeros((len(states), 6, 6))
-        index = np.arange(6)
-        contact_stiffnesses[:, index, index] = diagonals
-        return GraspStiffness(self.frames, contact_stiffnesses,
-                              np.full(len(states), float(grasp_force)),
-                              matrix=matrix, transforms=self._transforms)
+        """Return the factorised grasp stiffness at a grasp force (N) shared by all contacts.
 
-    def contact_diagonal(self, grasp_force: float) -> FloatArray:
-        """Return the closed-form diagonal of each contact stiffness, shape (k, 6)."""
-        return np.array([
-            closed_form_diagonal(stiffness_coefficients_closed_form(self.n, s.area), s.patch)
-            for s in self.contact_states(grasp_force)])
+        The same numbers as :meth:`contact_states` fed through the closed form (a test holds
+        the two together), in plain float arithmetic: this runs on every grasp-force update.
+        """
+        if not (isinstance(grasp_force, (int, float)) and math.isfinite(grasp_force)
+                and grasp_force > 0.0):
+            raise ConfigError(f'grasp force must be a finite number > 0, got {grasp_force!r}')
+        cube_root = grasp_force ** (1.0 / 3.0)
+        psi_per_area = self._psi_per_area
+        diagonal = []
+        for radius_per_root, two_e_star, eight_g_star in self._tip_constants:
+            if self.contact_area is None:
+                radius = radius_per_root * cube_root
+                area = math.pi * radius * radius
+            else:
+                area = self.contact_area
+                radius = math.sqrt(area / math.pi)
+            if self.source == 'reference':
+                kx = REFERENCE_KX_PER_AREA * area
+                ky = REFERENCE_KY_PER_AREA * area
+                kz = REFERENCE_KZ_PER_AREA * area
+            else:
+                kx = ky = eight_g_star * radius
+                kz = two_e_star * radius
+            psi = psi_per_area * area
+            diagonal += (kx, ky, kz, psi * kz, psi * kz, psi * (kx + ky))
+        diagonals = np.array(diagonal)
+        matrix = (diagonals @ self._outer).reshape(6, 6)
+        count = len(self._tip_constants)
+        contact_stiffnesses = np.zeros((count, 36))
+        contact_stiffnesses[:, ::7] = diagonals.reshape(count, 6)
+        return GraspStiffness(self.frames, contact_stiffnesses.reshape(count, 6, 6),
+                              np.full(count, float(grasp_force)),
+                              matrix=matrix, transforms=self._transforms)
 
 
 @dataclass(frozen=True)

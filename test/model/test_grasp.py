@@ -88,15 +88,23 @@ def test_forward_then_inverse_recovers_the_force(grasp, force_dir, at):
     assume(np.linalg.norm(force_dir) > 0.1)
     force = 5.0 * unit(force_dir)
     rotation = stiffness.displacement(force_wrench(force, at))[3:]
-    # With the direction known, the magnitude is always recovered.
-    known = stiffness.infer_force(rotation, at, direction=force_dir)
-    assert known.force == pytest.approx(force, rel=1e-6, abs=1e-9)
-    assert known.residual == pytest.approx(0.0, abs=1e-9 * np.linalg.norm(rotation) + 1e-15)
+    # With the direction known, the magnitude is recovered wherever the force turns the object.
+    try:
+        known = stiffness.infer_force(rotation, at, direction=force_dir)
+    except UnobservableError as exc:
+        assert 'does not rotate' in str(exc)
+        c = stiffness.compliance
+        bound = np.linalg.norm(c[3:, :3]) + np.linalg.norm(c[3:, 3:]) * np.linalg.norm(at)
+        assert np.linalg.norm(rotation) <= 1.01e-9 * 5.0 * bound
+    else:
+        assert known.force == pytest.approx(force, rel=1e-6, abs=1e-9)
+        # The residual is found by Pythagoras: exact to about sqrt(eps) of the rotation.
+        assert known.residual <= 1e-7 * np.linalg.norm(rotation)
     # The full vector, wherever this geometry observes it; otherwise a clear refusal.
     try:
         full = stiffness.infer_force(rotation, at, max_condition=1e4)
     except UnobservableError as exc:
-        assert 'give its direction' in str(exc)
+        assert 'give its direction' in str(exc) or 'does not rotate' in str(exc)
     else:
         assert full.condition <= 1e4
         assert full.force == pytest.approx(force, rel=1e-6, abs=1e-6)
@@ -206,3 +214,20 @@ def test_contact_frames_are_right_handed_and_refuse_bad_axes():
     with pytest.raises(ConfigError, match='finite'):
         ContactFrame.from_normal([0, math.nan, 0], [0, 0, 1], [1, 0, 0])
     assert skew([1, 2, 3]) @ np.array([4, 5, 6]) == pytest.approx(np.cross([1, 2, 3], [4, 5, 6]))
+
+
+@settings(max_examples=40)
+@given(grasps())
+def test_si_in_si_out_a_change_of_length_unit_scales_each_block_by_its_dimension(grasp):
+    contact_frames, m, n, area, patches = grasp
+    cm = 100.0  # the same grasp, lengths in centimetres
+    k_si = grasp_stiffness(contact_frames,
+                           [contact.patch_contact_stiffness(m, n, area, p) for p in patches])
+    frames_cm = [ContactFrame(f.position * cm, f.rotation) for f in contact_frames]
+    patches_cm = [contact.PatchStiffness(p.kx / cm, p.ky / cm, p.kz / cm) for p in patches]
+    k_cm = grasp_stiffness(frames_cm, [contact.patch_contact_stiffness(m, n, area * cm ** 2, p)
+                                       for p in patches_cm])
+    # N/m -> N/cm is 1/100, N stays, N*m/rad -> N*cm/rad is 100.
+    scale = np.diag([cm ** -0.5] * 3 + [cm ** 0.5] * 3)
+    expected = scale @ k_si @ scale
+    assert np.allclose(k_cm, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())

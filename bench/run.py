@@ -1,0 +1,21 @@
+"""`make bench`: every benchmark in bench/, results also written to bench/results/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+import sys
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import bench_model  # noqa: E402
+
+
+def main() -> int:
+    """Run each benchmark in turn."""
+    results = HERE / 'results'
+    return bench_model.main(['--json', str(results / 'model.json')])
+
+
+if __name__ == '__main__':
+    sys.exit(main())
