@@ -1,0 +1,151 @@
+"""Stamping samples when they were taken: device time mapped to host time, or arrival time.
+
+USB adds a few milliseconds of latency to every sample, never less than some floor and with
+jitter on top, so the arrival time is late by a varying amount. The device's own timestamp
+(microseconds since boot, uint32) is exact but on another clock that drifts by tens of ppm.
+:class:`DeviceClockMapper` estimates the map host = device + offset + drift * device online,
+from the lower envelope of (arrival - device time): the samples that arrived fastest. Minima
+per bucket of device time are fitted with a straight line over a sliding window, which recovers
+offset and drift and ignores the jitter above the floor. A configured latency (the floor
+itself, which no timestamp can reveal) is subtracted last.
+
+Without device timestamps, :class:`ArrivalClock` stamps arrival time minus the configured
+latency; ``source`` tells diagnostics which of the two is in use.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+import math
+
+import numpy as np
+
+from softgrip_ros.errors import ConfigError
+
+TIME_MODULO = 1 << 32  # device time wraps here (about 71.6 minutes of microseconds)
+
+
+class ArrivalClock:
+    """Stamps a sample with its arrival time minus a configured latency."""
+
+    source = 'arrival'
+
+    def __init__(self, latency_s: float = 0.0) -> None:
+        if not (math.isfinite(latency_s) and 0.0 <= latency_s < 1.0):
+            raise ConfigError(f'latency must be in [0, 1) s, got {latency_s!r}')
+        self._latency_ns = round(latency_s * 1e9)
+
+    def stamp(self, arrival_ns: int, device_time_us: int | None = None) -> int:
+        """Return the sample's stamp in host nanoseconds."""
+        return arrival_ns - self._latency_ns
+
+
+class DeviceClockMapper:
+    """Maps wrapping device microseconds to host nanoseconds, with online offset and drift.
+
+    ``bucket_s`` is the span of device time whose fastest sample makes one envelope point;
+    ``window_s`` the span of envelope points in the fit. A device time that jumps backwards by
+    more than ``reset_jump_s`` (a rebooted device), or forwards by that much more than host time
+    has advanced, restarts the estimate; ``resets`` counts those.
+    """
+
+    source = 'device'
+
+    def __init__(self, latency_s: float = 0.0, bucket_s: float = 0.5, window_s: float = 20.0,
+                 reset_jump_s: float = 1.0) -> None:
+        if not (math.isfinite(latency_s) and 0.0 <= latency_s < 1.0):
+            raise ConfigError(f'latency must be in [0, 1) s, got {latency_s!r}')
+        if not (0.0 < bucket_s < window_s):
+            raise ConfigError(f'need 0 < bucket_s < window_s, got {bucket_s}, {window_s}')
+        self._latency_ns = round(latency_s * 1e9)
+        self._bucket_us = round(bucket_s * 1e6)
+        self._max_points = max(2, math.ceil(window_s / bucket_s))
+        self._reset_jump_us = round(reset_jump_s * 1e6)
+        self.resets = 0
+        self._restart()
+
+    def _restart(self) -> None:
+        self._last_raw: int | None = None
+        self._wraps = 0
+        self._last_arrival_ns = 0
+        self._origin_us = 0   # device time of the first sample: keeps the fit's numbers small
+        self._origin_ns = 0
+        self._points: deque[tuple[float, float]] = deque(maxlen=self._max_points)
+        self._bucket_index: int | None = None
+        self._bucket_best: tuple[float, float] | None = None
+        self._offset_s = 0.0  # host - device at the origin, seconds (after the origin's own)
+        self._drift = 0.0     # d(host - device) / d(device), dimensionless
+
+    @property
+    def drift_ppm(self) -> float:
+        """Return the estimated drift of the host clock against the device's, in ppm."""
+        return self._drift * 1e6
+
+    @property
+    def offset_ns(self) -> int:
+        """Return the estimated host - device offset at the first sample, nanoseconds."""
+        return self._origin_ns - self._origin_us * 1000 + round(self._offset_s * 1e9)
+
+    def _unwrap(self, raw: int, arrival_ns: int) -> int | None:
+        if self._last_raw is None:
+            return raw
+        step = (raw - self._last_raw) % TIME_MODULO
+        if step >= TIME_MODULO // 2:
+            step -= TIME_MODULO  # behind the last sample
+        host_step_us = (arrival_ns - self._last_arrival_ns) / 1000.0
+        if step < -self._reset_jump_us or step > host_step_us + self._reset_jump_us:
+            return None
+        if raw < self._last_raw and step > 0:
+            self._wraps += 1
+        elif raw > self._last_raw and step < 0:
+            self._wraps -= 1  # a late sample from before the last wrap
+        return self._wraps * TIME_MODULO + raw
+
+    def stamp(self, arrival_ns: int, device_time_us: int) -> int:
+        """Feed one sample; return its stamp (host nanoseconds at which it was taken)."""
+        if not 0 <= device_time_us < TIME_MODULO:
+            raise ConfigError(f'device time must be a uint32, got {device_time_us!r}')
+        device_us = self._unwrap(device_time_us, arrival_ns)
+        if device_us is None:
+            self.resets += 1
+            self._restart()
+            device_us = device_time_us
+        if self._last_raw is None:
+            self._origin_us = device_us
+            self._origin_ns = arrival_ns
+        self._last_raw = device_time_us
+        self._last_arrival_ns = arrival_ns
+        self._observe(device_us, arrival_ns)
+        return self._map(device_us)
+
+    def _observe(self, device_us: int, arrival_ns: int) -> None:
+        t = (device_us - self._origin_us) * 1e-6
+        delay = (arrival_ns - self._origin_ns) * 1e-9 - t  # host - device, relative to origin
+        index = (device_us - self._origin_us) // self._bucket_us
+        if index != self._bucket_index:
+            if self._bucket_best is not None:
+                self._points.append(self._bucket_best)
+                self._fit()
+            self._bucket_index = index
+            self._bucket_best = (t, delay)
+        elif delay < self._bucket_best[1]:
+            self._bucket_best = (t, delay)
+        if len(self._points) < 2:
+            # Too early for a line: the fastest sample so far is the best offset there is.
+            best = min([p[1] for p in self._points] + [self._bucket_best[1]])
+            self._offset_s, self._drift = best, 0.0
+
+    def _fit(self) -> None:
+        if len(self._points) < 2:
+            return
+        t, delay = np.array(self._points).T
+        slope, intercept = np.polyfit(t, delay, 1)
+        # A line through bucket minima sits on the envelope only on average; lower it onto the
+        # fastest points so the floor, not the mean of the minima, is what is mapped.
+        intercept += float(np.min(delay - (slope * t + intercept)))
+        self._drift, self._offset_s = float(slope), float(intercept)
+
+    def _map(self, device_us: int) -> int:
+        t = (device_us - self._origin_us) * 1e-6
+        host_s = t + self._offset_s + self._drift * t
+        return self._origin_ns + round(host_s * 1e9) - self._latency_ns

@@ -1,0 +1,77 @@
+"""Clock mapping: device timestamps to host time, through USB jitter, drift and wraps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softgrip_ros.devices.clock import TIME_MODULO, ArrivalClock, DeviceClockMapper
+from softgrip_ros.errors import ConfigError
+
+
+def simulate(mapper, rate_hz, seconds, offset_ns, drift, jitter_s, start_us=0, seed=0):
+    """Feed samples taken at rate_hz, late by uniform(0, jitter_s); return stamp errors."""
+    rng = np.random.default_rng(seed)
+    errors = []
+    for k in range(int(rate_hz * seconds)):
+        device_us = start_us + k * 1e6 / rate_hz
+        taken_ns = offset_ns + device_us * 1000.0 * (1.0 + drift)
+        arrival_ns = int(taken_ns + rng.uniform(0.0, jitter_s) * 1e9)
+        stamp = mapper.stamp(arrival_ns, int(device_us) % TIME_MODULO)
+        errors.append(stamp - taken_ns)
+    return np.abs(np.array(errors)) / 1e6  # ms
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_a_known_offset_and_100_ppm_drift_are_recovered_through_2_ms_of_jitter(seed):
+    mapper = DeviceClockMapper()
+    errors_ms = simulate(mapper, 1000, 30, offset_ns=1_700_000_000_123_456_789, drift=100e-6,
+                         jitter_s=2e-3, seed=seed)
+    settled = errors_ms[2000:]  # after the first two seconds of device time
+    assert settled.max() <= 0.2
+    assert mapper.drift_ppm == pytest.approx(100.0, abs=2.0)
+    # Arrival time alone would have been off by up to the whole jitter.
+    assert mapper.resets == 0
+
+
+def test_sparse_load_cell_samples_at_80_hz_are_mapped_too():
+    mapper = DeviceClockMapper(bucket_s=1.0)
+    errors_ms = simulate(mapper, 80, 60, offset_ns=5_000_000_000, drift=-100e-6,
+                         jitter_s=2e-3)
+    assert errors_ms[400:].max() <= 0.2
+
+
+def test_device_time_wraps_without_a_jump():
+    mapper = DeviceClockMapper()
+    errors_ms = simulate(mapper, 1000, 20, offset_ns=10**12, drift=50e-6, jitter_s=2e-3,
+                         start_us=TIME_MODULO - 5_000_000)  # wraps five seconds in
+    assert errors_ms[2000:].max() <= 0.2
+    assert mapper.resets == 0
+
+
+def test_a_rebooted_device_restarts_the_estimate():
+    mapper = DeviceClockMapper()
+    simulate(mapper, 1000, 5, offset_ns=10**12, drift=0.0, jitter_s=1e-3)
+    # The device restarts: its clock is back near zero while host time went on.
+    errors_ms = simulate(mapper, 1000, 5, offset_ns=10**12 + 5 * 10**9, drift=0.0,
+                         jitter_s=1e-3, seed=3)
+    assert mapper.resets == 1
+    assert errors_ms[2000:].max() <= 0.2
+
+
+def test_arrival_clock_subtracts_the_configured_latency():
+    clock = ArrivalClock(latency_s=0.004)
+    assert clock.source == 'arrival' and DeviceClockMapper.source == 'device'
+    assert clock.stamp(1_000_000_000) == 996_000_000
+
+
+@pytest.mark.parametrize('kwargs', [{'latency_s': -1.0}, {'latency_s': float('nan')},
+                                    {'bucket_s': 0.0}, {'bucket_s': 30.0}])
+def test_bad_settings_are_refused(kwargs):
+    with pytest.raises(ConfigError):
+        DeviceClockMapper(**kwargs)
+
+
+def test_out_of_range_device_times_are_refused():
+    with pytest.raises(ConfigError, match='uint32'):
+        DeviceClockMapper().stamp(0, TIME_MODULO)
