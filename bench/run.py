@@ -9,12 +9,15 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import bench_model  # noqa: E402
+import bench_protocol  # noqa: E402
 
 
 def main() -> int:
     """Run each benchmark in turn."""
     results = HERE / 'results'
-    return bench_model.main(['--json', str(results / 'model.json')])
+    status = bench_model.main(['--json', str(results / 'model.json')])
+    print()
+    return status or bench_protocol.main(['--json', str(results / 'protocol.json')])
 
 
 if __name__ == '__main__':
