@@ -6,13 +6,13 @@ import errno
 import os
 from pathlib import Path
 import pty
-import threading
 import time
 
 import pytest
 
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.protocol import BinaryParser, Heartbeat, LoadCellRaw, encode
+from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort, SMBusDevice
 from softgrip_ros.errors import ConfigError, DeviceError
 
@@ -33,46 +33,26 @@ def point(link: Path, target: str) -> None:
     os.replace(tmp, link)
 
 
-class Reader:
-    """A reader thread as a driver runs one: link bytes into the parser, frames into a list."""
-
-    def __init__(self, link: DeviceLink, parser: BinaryParser) -> None:
-        self.frames = []
-        self.stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(link, parser), daemon=True)
-        self._thread.start()
-
-    def _run(self, link, parser):
-        while not self.stop.is_set():
-            self.frames += parser.feed(link.read(512, self.stop))
-
-    def join(self):
-        self.stop.set()
-        self._thread.join(timeout=5)
-        return not self._thread.is_alive()
-
-
 def test_closing_the_pty_master_mid_stream_disconnects_and_a_new_pty_reconnects(tmp_path):
     port = tmp_path / 'ttyRIG'
     master, slave = pty.openpty()
     point(port, os.ttyname(slave))
-    parser = BinaryParser()
-    states, inits = [], []
+    states, inits, frames, arrivals = [], [], [], []
 
-    def on_state(state):
-        states.append(state)
-        if state is LinkState.DISCONNECTED:
-            parser.reset()
+    def on_frames(new, arrival_ns):
+        frames.extend(new)
+        arrivals.append(arrival_ns)
 
     link = DeviceLink(lambda: SerialPort(str(port), 115200, timeout=0.05),
                       initialise=inits.append, backoff=Backoff(0.02, 2.0, 0.2),
-                      on_state=on_state)
-    reader = Reader(link, parser)
+                      on_state=states.append)
+    reader = StreamReader(link, BinaryParser(), on_frames)
+    reader.start()
     try:
         assert wait_for(lambda: link.state is LinkState.CONNECTED)
         os.close(slave)  # only the driver's descriptor keeps the device end open now
         os.write(master, b''.join(encode(LoadCellRaw((i, -i)), i, 1000 * i) for i in range(5)))
-        assert wait_for(lambda: len(reader.frames) == 5)
+        assert wait_for(lambda: len(frames) == 5)
         os.write(master, encode(LoadCellRaw((99, 99)), 5, 5000)[:9])  # half a frame, then gone
         os.close(master)
         assert wait_for(lambda: link.state is LinkState.DISCONNECTED)
@@ -86,13 +66,14 @@ def test_closing_the_pty_master_mid_stream_disconnects_and_a_new_pty_reconnects(
         os.close(slave2)
         assert len(inits) == 2  # reopening re-ran the device's initialisation
         os.write(master2, encode(Heartbeat(1, 1, 0), 40, 0))
-        assert wait_for(lambda: len(reader.frames) == 6)
-        assert reader.frames[-1].message == Heartbeat(1, 1, 0)
-        assert all(f.message != LoadCellRaw((99, 99)) for f in reader.frames)
+        assert wait_for(lambda: len(frames) == 6)
+        assert frames[-1].message == Heartbeat(1, 1, 0)
+        assert all(f.message != LoadCellRaw((99, 99)) for f in frames)
         assert states == [LinkState.CONNECTED, LinkState.DISCONNECTED, LinkState.CONNECTED]
         os.close(master2)
+        assert arrivals == sorted(arrivals) and reader.error is None
     finally:
-        assert reader.join()
+        assert reader.stop()
         link.close()
 
 
@@ -261,3 +242,24 @@ def test_the_real_smbus2_on_a_missing_bus_is_a_device_error():
     assert info.value.errno == errno.ENOENT
     with pytest.raises(ConfigError, match='address'):
         SMBusDevice(1, 0x80)
+
+
+def test_a_failing_frame_handler_stops_the_reader_and_is_kept():
+    master, slave = pty.openpty()
+    link = DeviceLink(lambda: SerialPort(os.ttyname(slave), 115200, timeout=0.05))
+
+    def broken(frames, arrival_ns):
+        raise ValueError('bug in a driver')
+
+    reader = StreamReader(link, BinaryParser(), broken)
+    reader.start()
+    try:
+        assert wait_for(lambda: link.state is LinkState.CONNECTED)
+        os.write(master, encode(Heartbeat(1, 1, 0), 0, 0))
+        assert wait_for(lambda: not reader.running)
+        assert isinstance(reader.error, ValueError)
+    finally:
+        reader.stop()
+        link.close()
+        os.close(master)
+        os.close(slave)
