@@ -38,3 +38,27 @@ grasp_force: 30.0           # N, section 4.1
 external_force:             # F1, from linear motor 2
   point: [0.050, 0.050, 0.050]
   direction: [-1.0, 0.0, 0.0]
+
+motors:                     # the linear motors' drivers; physical constants feed the fake rig
+  grasp:                    # linear motor 1: drives the moving fingertip along its normal
+    max_force: 60.0         # N at full drive (drive is a fraction in [-1, 1])
+    command_timeout: 0.1    # s; the driver firmware zeroes the motor without a command
+    moving_mass: 0.15       # kg: rod, load cell and fingertip
+    viscous_friction: 20.0  # N*s/m
+    electrical_time_constant: 0.002  # s
+  push:                     # linear motor 2: F1 at external_force.point, along its direction
+    max_force: 20.0
+    command_timeout: 0.1
+    moving_mass: 0.10
+    viscous_friction: 15.0
+    electrical_time_constant: 0.002
+
+fake_rig:                   # what only the simulation needs (docs/FAKE_RIG.md)
+  physics_rate: 1000.0      # Hz
+  contact_offsets:          # m, each contact's [x, y] offset from its face centre, contact frame
+    - [0.0003, -0.0002]
+    - [-0.0002, 0.0003]
+  contact_damping_ratio: 0.15
+  contact_rings: 16         # the contact bed's polar grid under each fingertip
+  contact_sectors: 12
+  pusher_stiffness: 2.0e4   # N/m, motor 2's probe on the vertex

@@ -39,7 +39,7 @@ STIFFNESS_SOURCES = ('material', 'reference')
 #: Top-level sections of rig.yaml; the ones other than the model's belong to the device and
 #: fake-rig layers, which validate them themselves.
 TOP_LEVEL_KEYS = {'object', 'contact_model', 'fingertips', 'grasp_force', 'external_force',
-                  'motors', 'load_cells', 'imu'}
+                  'motors', 'load_cells', 'imu', 'fake_rig'}
 
 
 @dataclass(frozen=True)
@@ -215,16 +215,22 @@ def safe_load_yaml(text: str):
     return yaml.load(text, Loader=_Yaml12FloatLoader)
 
 
-class _Reader:
-    """Walks the YAML tree, keeping the path of keys for error messages."""
+class YamlReader:
+    """Walks a parsed YAML tree, keeping the path of keys for one-line error messages.
+
+    Shared by every reader of rig.yaml (the model here, the fake rig's sections in sim/), so a
+    bad value reads the same wherever it is caught.
+    """
 
     def __init__(self, source: str) -> None:
         self.source = source
 
     def fail(self, path: str, message: str) -> ConfigError:
+        """Return the error for the value at ``path``."""
         return ConfigError(f'{self.source}: {path}: {message}')
 
     def mapping(self, value: Any, path: str, allowed: set[str]) -> Mapping[str, Any]:
+        """Return ``value`` as a mapping whose keys are all in ``allowed``."""
         if not isinstance(value, Mapping):
             raise self.fail(path, f'must be a mapping, got {type(value).__name__}')
         unknown = sorted(str(k) for k in value if k not in allowed)
@@ -234,16 +240,19 @@ class _Reader:
         return value
 
     def require(self, table: Mapping[str, Any], key: str, path: str) -> Any:
+        """Return ``table[key]``, or fail naming it as missing."""
         if key not in table:
             raise self.fail(self.join(path, key), 'missing')
         return table[key]
 
     @staticmethod
     def join(path: str, key: str) -> str:
+        """Return the dotted path of ``key`` under ``path``."""
         return f'{path}.{key}' if path else key
 
     def number(self, table: Mapping[str, Any], key: str, path: str, *, positive: bool = True,
                default: float | None = None, allow_inf: bool = False) -> float:
+        """Return a number (> 0 unless ``positive`` is False); ``default`` when absent."""
         where = self.join(path, key)
         value = table.get(key, default)
         if value is None:
@@ -258,6 +267,7 @@ class _Reader:
         return value
 
     def integer(self, table: Mapping[str, Any], key: str, path: str, minimum: int) -> int:
+        """Return an integer >= ``minimum``."""
         where = self.join(path, key)
         value = self.require(table, key, path)
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
@@ -265,6 +275,7 @@ class _Reader:
         return value
 
     def vector(self, table: Mapping[str, Any], key: str, path: str) -> FloatArray:
+        """Return a list of three finite numbers as an array."""
         where = self.join(path, key)
         value = self.require(table, key, path)
         if (not isinstance(value, list) or len(value) != 3
@@ -274,6 +285,7 @@ class _Reader:
         return np.array(value, dtype=float)
 
     def material(self, table: Mapping[str, Any], path: str, rigid_default: bool) -> Material:
+        """Return the Young's modulus and Poisson's ratio under ``path``."""
         modulus = table.get('youngs_modulus')
         if modulus is None and rigid_default:
             modulus = math.inf
@@ -288,7 +300,7 @@ class _Reader:
 
 def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
     """Validate a rig description already parsed from YAML."""
-    r = _Reader(source)
+    r = YamlReader(source)
     top = r.mapping(data, '', TOP_LEVEL_KEYS)
     obj = r.mapping(r.require(top, 'object', ''), 'object',
                     {'edge_length', 'mass', 'youngs_modulus', 'poisson_ratio'})
