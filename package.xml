@@ -11,7 +11,7 @@
   <maintainer email="softgrip@example.com">softgrip_ros developers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- Runtime: each key here has a pinned twin in requirements.txt (test_dependencies.py). -->
+  <!-- Runtime: each key here has a pinned twin in requirements.txt (test_package.py). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -6,16 +6,23 @@ Two operations, each timed call by call and reported as p50/p90/p99:
   F1, and the inverse (F1's magnitude from the rotation it caused);
 * rebuild: K_G for a new grasp force (Hertz per contact, closed form, factorisation).
 
-The baseline does the same job the plain way: K_G assembled spring by spring in Python loops
-(line vectors in the object frame, outer products summed by hand), then numpy's solve; for the
-update it does so on every step, since without the factorised model there is nothing to keep.
-Both run interleaved in one process, so machine noise falls on both; the ratio is the result,
-the absolute numbers are for the issue's targets (update <= 20 us, rebuild <= 200 us at p99).
+Baselines, each doing the same job:
+
+* per-spring: K_G assembled spring by spring in Python loops (line vectors in the object
+  frame, outer products summed by hand), then numpy's solve; for the update on every step,
+  which is what a straightforward estimator without a kept model would do;
+* numpy-solve (update only): K_G already built, and each step solves it with numpy for the
+  displacement and for F1's rotation per newton: the fair comparison for the update itself.
+
+Everything runs interleaved in one process, so machine noise falls on all; the ratios are the
+result, the absolute numbers are for the issue's targets (update <= 20 us, rebuild <= 200 us at
+p99).
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import gc
 import json
 import math
@@ -59,7 +66,7 @@ def baseline_grasp_stiffness(rig: RigDescription, grasp_force: float) -> list[li
     return k
 
 
-def timed(fn, count: int) -> list[float]:
+def timed(fn: Callable[[], object], count: int) -> list[float]:
     """Return the duration of each of ``count`` calls, in microseconds."""
     samples = []
     for _ in range(count):
@@ -88,12 +95,20 @@ def run(rounds: int, per_round: int) -> dict[str, dict]:
         d = stiffness.displacement(wrench)
         inverter.solve(d[3:])
 
-    def baseline_update():
-        k = np.array(baseline_grasp_stiffness(rig, rig.grasp_force))
+    unit_wrench = np.concatenate([direction, np.cross(rig.external_force.point, direction)])
+
+    def solve_update(k):
         d = np.linalg.solve(k, wrench)
-        unit = np.linalg.solve(k, np.concatenate(
-            [direction, np.cross(rig.external_force.point, direction)]))[3:]
-        float(unit @ d[3:]) / float(unit @ unit)
+        unit = np.linalg.solve(k, unit_wrench)[3:]
+        return float(unit @ d[3:]) / float(unit @ unit)
+
+    def baseline_update():
+        solve_update(np.array(baseline_grasp_stiffness(rig, rig.grasp_force)))
+
+    built = stiffness.matrix.copy()
+
+    def numpy_update():
+        solve_update(built)
 
     grasp_forces = np.linspace(10.0, 50.0, 97)
     state = {'i': 0}
@@ -112,27 +127,33 @@ def run(rounds: int, per_round: int) -> dict[str, dict]:
     reference = np.linalg.solve(np.array(baseline_grasp_stiffness(rig, rig.grasp_force)), wrench)
     assert np.allclose(stiffness.displacement(wrench), reference, rtol=1e-9, atol=1e-15)
 
-    jobs = {'update': (ours_update, baseline_update), 'rebuild': (ours_rebuild, baseline_rebuild)}
-    samples = {name: ([], []) for name in jobs}
-    for fn_pair in jobs.values():
-        for fn in fn_pair:
+    jobs = {
+        'update': (ours_update, {'per-spring': baseline_update, 'numpy-solve': numpy_update}),
+        'rebuild': (ours_rebuild, {'per-spring': baseline_rebuild}),
+    }
+    samples = {name: ([], {b: [] for b in baselines}) for name, (_, baselines) in jobs.items()}
+    for ours, baselines in jobs.values():
+        for fn in (ours, *baselines.values()):
             timed(fn, 200)  # warm caches and numpy's dispatch
     gc.disable()  # collections would land on whichever call is unlucky
     try:
         for _ in range(rounds):
-            for name, (ours, baseline) in jobs.items():
+            for name, (ours, baselines) in jobs.items():
                 samples[name][0].extend(timed(ours, per_round))
-                samples[name][1].extend(timed(baseline, max(per_round // 10, 1)))
+                for label, fn in baselines.items():
+                    samples[name][1][label].extend(timed(fn, max(per_round // 10, 1)))
     finally:
         gc.enable()
     results = {}
-    for name, (ours, baseline) in samples.items():
-        o, b = percentiles(ours), percentiles(baseline)
+    for name, (ours, baselines) in samples.items():
+        o = percentiles(ours)
         results[name] = {
-            'ours_us': o, 'baseline_us': b,
-            'speedup_p50': b['p50'] / o['p50'], 'speedup_p99': b['p99'] / o['p99'],
-            'target_p99_us': TARGET_US[name], 'meets_target': o['p99'] <= TARGET_US[name],
-            'samples': [len(ours), len(baseline)],
+            'ours_us': o, 'target_p99_us': TARGET_US[name],
+            'meets_target': o['p99'] <= TARGET_US[name],
+            'baselines': {label: {'us': (b := percentiles(values)),
+                                  'speedup_p50': b['p50'] / o['p50'],
+                                  'speedup_p99': b['p99'] / o['p99']}
+                          for label, values in baselines.items()},
         }
     return results
 
@@ -145,15 +166,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--json', type=Path, help='also write the results here')
     args = parser.parse_args(argv)
     results = run(args.rounds, args.per_round)
-    print('model: ours vs plain per-spring Python loop (same run, interleaved)')
-    print(f'{"operation":<9} {"ours p50/p90/p99 us":>24} {"baseline p50/p99 us":>22} '
-          f'{"speed-up p50/p99":>17} {"target p99":>11} {"met":>4}')
+    print('model: ours against plain baselines (same run, interleaved)')
+    print(f'{"operation":<9} {"ours p50/p90/p99 us":>24} {"target p99":>11} {"met":>4}   '
+          f'{"baseline":<12} {"p50/p99 us":>17} {"speed-up p50/p99":>17}')
     for name, r in results.items():
-        o, b = r['ours_us'], r['baseline_us']
-        print(f'{name:<9} {o["p50"]:7.1f} {o["p90"]:7.1f} {o["p99"]:8.1f} '
-              f'{b["p50"]:10.1f} {b["p99"]:10.1f} {r["speedup_p50"]:8.1f}x '
-              f'{r["speedup_p99"]:6.1f}x {r["target_p99_us"]:8.0f} us '
-              f'{"yes" if r["meets_target"] else "NO":>4}')
+        o = r['ours_us']
+        head = (f'{name:<9} {o["p50"]:7.1f} {o["p90"]:7.1f} {o["p99"]:8.1f} '
+                f'{r["target_p99_us"]:8.0f} us {"yes" if r["meets_target"] else "NO":>4}   ')
+        for label, b in r['baselines'].items():
+            print(f'{head}{label:<12} {b["us"]["p50"]:8.1f} {b["us"]["p99"]:8.1f} '
+                  f'{b["speedup_p50"]:8.1f}x {b["speedup_p99"]:6.1f}x')
+            head = ' ' * len(head)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2))

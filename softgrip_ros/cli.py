@@ -8,7 +8,7 @@ refuses), never a traceback.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 import json
 import math
 import sys
@@ -51,7 +51,8 @@ def positive_float(text: str) -> float:
     return value
 
 
-def _int_at_least(minimum: int):
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    """Return an argparse type that parses an integer >= minimum."""
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -77,7 +78,22 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def _print(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
-    print(json.dumps(payload, indent=2) if args.json else text)
+    # A number too large to compute ends as inf or nan; say so instead of printing it (and
+    # instead of emitting NaN, which is not JSON).
+    try:
+        encoded = json.dumps(payload, indent=2, allow_nan=False)
+    except ValueError:
+        raise SoftgripError('the result is not finite: the inputs are too large to compute '
+                            'with') from None
+    print(encoded if args.json else text)
+
+
+def _rig_path(args: argparse.Namespace) -> str:
+    if args.config is None:
+        return str(config_file('rig.yaml'))
+    if not args.config.strip():
+        raise SoftgripError('--config needs a file path, got an empty one')
+    return args.config
 
 
 def cmd_psi(args: argparse.Namespace) -> int:
@@ -107,12 +123,17 @@ def cmd_contact(args: argparse.Namespace) -> int:
 
 def cmd_grasp(args: argparse.Namespace) -> int:
     """Print the forward prediction of a grasp under an external force at a point."""
-    rig = load_rig(args.config or config_file('rig.yaml'))
+    rig = load_rig(_rig_path(args))
     grasp_force = rig.grasp_force if args.grasp_force is None else args.grasp_force
     model = rig.grasp_model()
     states = model.contact_states(grasp_force)
     prediction = model.stiffness(grasp_force).predict(args.force, args.at)
     d = prediction.displacement
+    if np.all(np.isfinite(d)) and not prediction.small_displacement:
+        raise SoftgripError(
+            f'the predicted motion (rotation {np.linalg.norm(d[3:]):.3g} rad, translation '
+            f"{np.linalg.norm(d[:3]):.3g} m) is outside the linear model's small-displacement "
+            'range (0.1 rad, 10 mm): the force is too large for this grasp')
     contacts = []
     for tip, state, local, world in zip(rig.fingertips, states, prediction.contact_wrenches,
                                         prediction.contact_wrenches_object):
@@ -169,7 +190,7 @@ TABLE3_P2_P3 = {
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run the paper's section 4.1 trial on the model of the configured rig."""
-    rig = load_rig(args.config or config_file('rig.yaml'))
+    rig = load_rig(_rig_path(args))
     model = rig.grasp_model()
     stiffness = model.stiffness(rig.grasp_force)
     base_angle = _edge_angle_deg(*TABLE3_P2_P3[0])
@@ -273,7 +294,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the softgrip command; return its exit status."""
     args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
     try:
-        return args.func(args)
+        # Overflow shows up as inf or nan in the results, which _print refuses in one line.
+        with np.errstate(all='ignore'):
+            return args.func(args)
     except SoftgripError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+import shutil
 import subprocess
 import sys
+import time
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / 'tools/make-venv'
@@ -36,12 +38,24 @@ def test_a_failed_download_leaves_no_stamp_and_says_so(tmp_path):
     assert not (tmp_path / 'venv/.softgrip-installed').exists()
 
 
-def test_the_venv_in_use_is_up_to_date_so_make_reuses_it():
-    stamp = Path(sys.prefix) / '.softgrip-installed'
-    if Path(sys.prefix) != ROOT / '.venv':
-        # Running under another interpreter (a colcon test on a ROS machine): nothing to reuse.
-        assert not stamp.exists() or stamp.is_file()
-        return
-    result = subprocess.run(['make', '-q', '.venv/.softgrip-installed'], cwd=ROOT,
-                            capture_output=True, text=True)
-    assert result.returncode == 0, 'make would rebuild .venv on the next run'
+def test_make_reuses_a_built_venv_until_an_input_changes(tmp_path):
+    # A copy of the Makefile and its inputs, so that touching them leaves the real tree alone.
+    for name in ('Makefile', 'requirements.txt', 'setup.py', 'setup.cfg', 'package.xml',
+                 'tools/make-venv'):
+        target = tmp_path / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, target)
+    stamp = tmp_path / '.venv/.softgrip-installed'
+    stamp.parent.mkdir()
+    stamp.touch()
+    later = time.time() + 10
+    os.utime(stamp, (later, later))
+
+    def up_to_date() -> bool:
+        result = subprocess.run(['make', '-q', '.venv/.softgrip-installed'], cwd=tmp_path,
+                                capture_output=True, text=True)
+        return result.returncode == 0
+
+    assert up_to_date()
+    os.utime(tmp_path / 'requirements.txt', (later + 10, later + 10))
+    assert not up_to_date()

@@ -94,19 +94,44 @@ def test_bad_input_is_one_line_without_traceback(capsys, argv, code, fragment):
     assert err.count('\n') == 1 and 'Traceback' not in err
 
 
-def test_one_soft_fingertip_alone_still_restrains_the_object(tmp_path):
+def test_a_rig_whose_preloads_do_not_balance_is_a_one_line_error(tmp_path):
     rig = (ROOT / 'config/rig.yaml').read_text()
-    broken = tmp_path / 'one_tip.yaml'
+    one_tip = tmp_path / 'one_tip.yaml'
     start = rig.index('  - name: fixed')
     end = rig.index('grasp_force:')
-    broken.write_text(rig[:start] + '\n' + rig[end:])
+    one_tip.write_text(rig[:start] + '\n' + rig[end:])
     result = subprocess.run(
-        [sys.executable, '-m', 'softgrip_ros.cli', 'model', 'grasp', '--config', str(broken),
+        [sys.executable, '-m', 'softgrip_ros.cli', 'model', 'grasp', '--config', str(one_tip),
          '--force', '-1', '0', '0', '--at', '0.05', '0.05', '0.05', '--json'],
         capture_output=True, text=True)
-    # A soft contact has rotational stiffness too (unlike a point contact), so K_G is regular.
-    assert result.returncode == 0, result.stderr
-    assert len(json.loads(result.stdout)['contacts']) == 1
+    assert result.returncode == 1 and result.stdout == ''
+    assert 'preloads do not balance' in result.stderr
+    assert result.stderr.count('\n') == 1
+
+
+@pytest.mark.parametrize('argv, fragment', [
+    (['model', 'psi', '--m', '100000', '--n', '100000', '--area', '1e-4'], 'at most 100000'),
+    (['model', 'contact', '--m', '3', '--n', '3', '--area', '1e300', '--kx', '1e308', '--ky',
+      '1', '--kz', '1'], 'not finite'),
+    (['model', 'grasp', '--force', '0', '0', '-100', '--at', '0.05', '0.05', '0.05'],
+     'small-displacement range'),
+    (['model', 'grasp', '--config', '', '--force', '1', '0', '0', '--at', '0', '0', '0'],
+     'empty one'),
+    (['model', 'grasp', '--config', '/dev/null', '--force', '1', '0', '0', '--at', '0', '0',
+      '0'], 'the file is empty'),
+])
+def test_results_the_model_cannot_stand_behind_are_refused(capsys, argv, fragment):
+    code, out, err = run(capsys, *argv)
+    assert code == 1 and out == ''
+    assert fragment in err and err.count('\n') == 1
+
+
+def test_a_file_that_is_not_a_rig_is_not_quoted(capsys, tmp_path):
+    other = tmp_path / 'secrets.yaml'
+    other.write_text('password: hunter2\n')
+    code, _, err = run(capsys, 'model', 'grasp', '--config', str(other), '--force', '1', '0',
+                       '0', '--at', '0', '0', '0')
+    assert code == 1 and 'not a rig description' in err and 'hunter2' not in err
 
 
 def test_ros_args_are_ignored():

@@ -15,13 +15,22 @@ Readings of the paper (Ma et al. 2023, section 2) that reproduce its printed num
   ``sqrt(j * S / (n * pi))``; point ``i`` of ``m`` sits at the angle ``i * 2 * pi / m``.
 * The paper's ``k_x, k_y, k_z`` are the whole patch's stiffnesses, shared equally by the
   ``m * n`` points (its eq. 15 divides by ``m n``). With that reading ``S diag(k) S^T`` is
-  exactly ``diag(Kx, Ky, Kz, psi_rx Kz, psi_ry Kz, psi_rx Ky + psi_ry Kx)``.
+  exactly ``diag(Kx, Ky, Kz, psi_rx Kz, psi_ry Kz, psi_rx Kx + psi_ry Ky)``. The twist term
+  pairs each tangential spring with the offset across it (an x spring at height y resists a
+  twist by Kx y^2), as the paper's eq. (11) writes it; its eq. (17) and the issue text pair them
+  the other way, which the screw sum refutes (a test with an elliptic point set shows it). For
+  the concentric layout psi_rx = psi_ry, so the printed numbers do not change.
+* The printed k_rx = k_ry = 44.75 and k_rz = 29.89 come from n = 8 and the three-decimal
+  Table 2 cell (0.179 cm^2 / 2 * 500 N/cm, 0.179 cm^2 * 167 N/cm), although the text says it
+  chooses m = 3, n = 3 (53.05 and 35.44). Rotational stiffness is in N*cm/rad, although the
+  paper prints N/cm: force per length times area.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import numbers
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,7 +55,7 @@ class StiffnessCoefficients:
     """The paper's stiffness coefficients psi (m^2): mean squared offsets of the points.
 
     ``psi_rx`` is the mean of y^2, ``psi_ry`` the mean of x^2 and ``psi_rz`` their sum, so the
-    rotational stiffnesses are ``psi_rx Kz``, ``psi_ry Kz`` and ``psi_rx Ky + psi_ry Kx``.
+    rotational stiffnesses are ``psi_rx Kz``, ``psi_ry Kz`` and ``psi_rx Kx + psi_ry Ky``.
     """
 
     psi_rx: float
@@ -63,19 +72,25 @@ class PatchStiffness:
     kz: float
 
 
+#: More points than this add nothing to the model and would only exhaust memory.
+MAX_POINTS = 100_000
+
+
 def check_layout(m: int, n: int, area: float) -> None:
     """Refuse a concentric layout the model cannot use, naming the bad value."""
-    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 3:
+    if isinstance(m, bool) or not isinstance(m, numbers.Integral) or m < 3:
         raise ConfigError(f'm must be an integer >= 3 (points per circle), got {m!r}')
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
         raise ConfigError(f'n must be an integer >= 1 (concentric circles), got {n!r}')
+    if m * n > MAX_POINTS:
+        raise ConfigError(f'm * n must be at most {MAX_POINTS} points, got {m * n}')
     check_positive('area', area)
 
 
 def check_positive(name: str, value: float) -> None:
-    """Refuse a value that is not a finite number above zero."""
-    if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)
-            and value > 0.0):
+    """Refuse a value that is not a finite real number above zero."""
+    if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+            or not math.isfinite(value) or value <= 0.0):
         raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
 
 
@@ -147,7 +162,7 @@ def patch_contact_stiffness(m: int, n: int, area: float, patch: PatchStiffness) 
 
 
 def closed_form_contact_stiffness(psi: StiffnessCoefficients, patch: PatchStiffness) -> FloatArray:
-    """Return the paper's eq. (15), diag(Kx, Ky, Kz, psi_rx Kz, psi_ry Kz, psi_rx Ky + psi_ry Kx).
+    """Return the paper's eq. (15), diag(Kx, Ky, Kz, psi_rx Kz, psi_ry Kz, psi_rx Kx + psi_ry Ky).
 
     The same matrix as :func:`patch_contact_stiffness` for the concentric layout (m >= 3).
     """
@@ -162,15 +177,20 @@ def closed_form_diagonal(psi: StiffnessCoefficients, patch: PatchStiffness) -> F
         patch.kz,
         psi.psi_rx * patch.kz,
         psi.psi_ry * patch.kz,
-        psi.psi_rx * patch.ky + psi.psi_ry * patch.kx,
+        psi.psi_rx * patch.kx + psi.psi_ry * patch.ky,
     ])
 
 
-def reference_patch(area: float) -> PatchStiffness:
-    """Return the patch stiffness from the paper's per-area reference values, scaled by area."""
+REFERENCE_PER_AREA = (REFERENCE_KX_PER_AREA, REFERENCE_KY_PER_AREA, REFERENCE_KZ_PER_AREA)
+
+
+def reference_patch(area: float,
+                    per_area: tuple[float, float, float] = REFERENCE_PER_AREA) -> PatchStiffness:
+    """Return the patch stiffness from per-area values (N/m per m^2), scaled by the area.
+
+    The default is the paper's eq. (21) (reference 35).
+    """
     check_positive('area', area)
-    return PatchStiffness(
-        REFERENCE_KX_PER_AREA * area,
-        REFERENCE_KY_PER_AREA * area,
-        REFERENCE_KZ_PER_AREA * area,
-    )
+    for name, value in zip(('kx', 'ky', 'kz'), per_area):
+        check_positive(f'{name} per area', value)
+    return PatchStiffness(per_area[0] * area, per_area[1] * area, per_area[2] * area)

@@ -29,10 +29,16 @@ from softgrip_ros.errors import ConfigError, UnobservableError
 
 FloatArray = NDArray[np.float64]
 
-#: Above this condition number a least-squares answer would be mostly noise.
-DEFAULT_MAX_CONDITION = 1.0e6
+#: Above this noise amplification an inferred force would be mostly noise: with IMU noise of
+#: 1e-4 rad on rotations of 1e-3 rad, a condition of 1e4 already turns 10 % into 1000x.
+DEFAULT_MAX_CONDITION = 1.0e4
 #: A rotation response below this fraction of the largest possible one is rounding noise.
-OBSERVABLE = 1.0e-9
+OBSERVABLE = 1.0e-12
+#: The linear model holds for small motions; past these a prediction is flagged (rad, m).
+SMALL_ROTATION = 0.1
+SMALL_TRANSLATION = 0.01
+#: A scaled K_G whose eigenvalues span more than this is singular for every practical purpose.
+MAX_STIFFNESS_CONDITION = 1.0e12
 
 
 def skew(v: ArrayLike) -> FloatArray:
@@ -97,9 +103,15 @@ def grasp_stiffness(frames: Sequence[ContactFrame],
     if len(frames) != len(contact_stiffnesses) or not frames:
         raise ConfigError('need one contact stiffness per contact frame, and at least one')
     k_g = np.zeros((6, 6))
-    for frame, k_c in zip(frames, contact_stiffnesses):
+    for index, (frame, k_c) in enumerate(zip(frames, contact_stiffnesses)):
+        k = np.asarray(k_c, dtype=float)
+        if k.shape != (6, 6) or not np.all(np.isfinite(k)):
+            raise ConfigError(f'contact stiffness {index} must be a finite 6x6 matrix, '
+                              f'got shape {k.shape}')
+        if not np.allclose(k, k.T, rtol=1e-9, atol=1e-12 * np.abs(k).max()):
+            raise ConfigError(f'contact stiffness {index} must be symmetric')
         t = frame.wrench_transform()
-        k_g += t @ np.asarray(k_c, dtype=float) @ t.T
+        k_g += t @ k @ t.T
     return k_g
 
 
@@ -130,8 +142,10 @@ class ForceEstimate:
     """An external force inferred from a measured rotation of the object.
 
     The force is ``magnitude * direction`` (N; direction a unit vector in the object frame).
-    ``condition`` is the condition number of the rotation-from-force map that was inverted
-    (1 for a known direction), ``residual`` the rotation (rad) the force leaves unexplained.
+    ``condition`` is how much the inversion magnifies rotation noise: the condition number of
+    the rotation-from-force map, or for a known direction the ratio of the strongest rotation a
+    unit force at that point could cause to the one this direction causes. ``residual`` is the
+    rotation (rad) the force leaves unexplained.
     One is made per estimator update, so the force vector is formed only when asked for.
     """
 
@@ -188,13 +202,17 @@ class ForceInverter:
                 raise ConfigError('force direction must not be the zero vector')
             u = u / norm
             column = rotation_map @ u
-            if np.linalg.norm(column) <= OBSERVABLE * scale:
+            # How much weaker this force's rotation is than the strongest a unit force at this
+            # point could cause: the factor by which IMU noise is magnified in the answer.
+            response = float(np.linalg.norm(column))
+            self.condition = scale / response if response > 0.0 else math.inf
+            if self.condition > max_condition:
                 raise UnobservableError(
-                    f'a force along {u.tolist()} at {r.tolist()} does not rotate the object')
+                    f'a force along {u.tolist()} at {r.tolist()} barely rotates the object '
+                    f'(noise amplification {self.condition:.3g} > {max_condition:.3g})')
             self._direction = u
-            self.condition = 1.0
             self._column_list = column.tolist()
-            self._column_sq = float(column @ column)
+            self._column_sq = response * response
 
     def solve(self, rotation: ArrayLike) -> ForceEstimate:
         """Return the force that best explains a measured rotation vector (rad)."""
@@ -223,6 +241,10 @@ class ForceInverter:
         return ForceEstimate(magnitude, self._direction, self.condition, residual)
 
 
+def _fmt(vector: FloatArray) -> str:
+    return '[' + ', '.join(f'{v:.3g}' for v in vector) + ']'
+
+
 def spd_inverse(matrix: FloatArray) -> FloatArray:
     """Return the inverse of a symmetric positive-definite 6x6 matrix, through Cholesky.
 
@@ -232,26 +254,51 @@ def spd_inverse(matrix: FloatArray) -> FloatArray:
     """
     if not math.isfinite(matrix.sum()):
         raise ConfigError('the grasp stiffness has non-finite entries')
-    factor, info = lapack.dpotrf(matrix, lower=False, clean=True)
+    diagonal = matrix.diagonal()
+    if not diagonal.min() > 0.0:
+        raise UnobservableError(
+            'the grasp stiffness is singular: the contacts do not restrain every motion')
+    # Factorise the matrix scaled to a unit diagonal, so that N/m and N*m/rad entries compare
+    # fairly in the condition estimate; K^-1 = D (D K D)^-1 D.
+    scale = 1.0 / np.sqrt(diagonal)
+    scaled = matrix * scale[:, None] * scale
+    factor, info = lapack.dpotrf(scaled, lower=False, clean=True)
     if info != 0:
         raise UnobservableError(
             'the grasp stiffness is singular: the contacts do not restrain every motion')
+    rcond, _ = lapack.dpocon(factor, float(np.abs(scaled).sum(axis=0).max()))
+    if rcond * MAX_STIFFNESS_CONDITION < 1.0:
+        raise UnobservableError(
+            'the grasp stiffness is singular: the contacts do not restrain every motion '
+            f'(scaled condition number about {1.0 / max(rcond, 1e-300):.3g})')
     upper, info = lapack.dpotri(factor, lower=False)
     if info != 0:
         raise UnobservableError('the grasp stiffness could not be inverted')
     inverse = upper + upper.T
     inverse.flat[::7] *= 0.5
-    return inverse
+    return inverse * scale[:, None] * scale
 
 
 @dataclass(frozen=True)
 class GraspPrediction:
-    """Forward result: displacement screw, predicted pose and per-contact wrenches."""
+    """Forward result: displacement screw, predicted pose and per-contact wrenches.
+
+    ``small_displacement`` says whether the motion is inside the linear model's range
+    (rotation <= SMALL_ROTATION rad, translation <= SMALL_TRANSLATION m); outside it the numbers
+    are the linear model's extrapolation, not a prediction.
+    """
 
     displacement: FloatArray
     pose: ObjectPose
     contact_wrenches: FloatArray
     contact_wrenches_object: FloatArray
+
+    @property
+    def small_displacement(self) -> bool:
+        """Return whether the predicted motion is small enough for the linear model."""
+        d = self.displacement
+        return bool(np.linalg.norm(d[3:]) <= SMALL_ROTATION
+                    and np.linalg.norm(d[:3]) <= SMALL_TRANSLATION)
 
 
 class GraspStiffness:
@@ -263,10 +310,12 @@ class GraspStiffness:
 
     def __init__(self, frames: Sequence[ContactFrame], contact_stiffnesses: Sequence[ArrayLike],
                  preloads: ArrayLike | None = None, *, matrix: FloatArray | None = None,
-                 transforms: FloatArray | None = None) -> None:
+                 transforms: FloatArray | None = None, check_balance: bool = True) -> None:
         # matrix and transforms let a caller that already holds them (GraspModel rebuilding
         # K_G for each new grasp force) skip recomputing them.
         self.frames = tuple(frames)
+        self._transforms = (np.array([frame.wrench_transform() for frame in self.frames])
+                            if transforms is None else transforms)
         self.contact_stiffnesses = np.asarray(contact_stiffnesses, dtype=float)
         self.matrix = (grasp_stiffness(self.frames, self.contact_stiffnesses)
                        if matrix is None else matrix)
@@ -275,8 +324,18 @@ class GraspStiffness:
                          else np.asarray(preloads, dtype=float))
         if self.preloads.shape != (count,) or not math.isfinite(self.preloads.sum()):
             raise ConfigError(f'preloads must be {count} finite numbers, got {preloads!r}')
-        self._transforms = (np.array([frame.wrench_transform() for frame in self.frames])
-                            if transforms is None else transforms)
+        if check_balance and self.preloads.any():
+            # Each preload pushes along its contact normal (column 2 of T); together they must
+            # hold the object still, or the linear model about this pose describes nothing.
+            net = self._transforms[:, :, 2].T @ self.preloads
+            size = float(np.abs(self.preloads).sum())
+            reach = float(np.abs(self._transforms[:, 3:, :3]).max()) or 1.0
+            if (np.linalg.norm(net[:3]) > 1e-6 * size
+                    or np.linalg.norm(net[3:]) > 1e-6 * size * reach):
+                raise ConfigError(
+                    f'the grasp preloads do not balance (net force {_fmt(net[:3])} N, net '
+                    f'moment {_fmt(net[3:])} N*m): the fingertips must press against each '
+                    'other')
         self.compliance = spd_inverse(self.matrix)
 
     def displacement(self, wrench: ArrayLike) -> FloatArray:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import numbers
 
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.contact import PatchStiffness, check_positive
@@ -32,12 +33,14 @@ class Material:
     poisson_ratio: float
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.youngs_modulus, (int, float)) and self.youngs_modulus > 0.0
-                and not math.isnan(self.youngs_modulus)):
+        if (isinstance(self.youngs_modulus, bool)
+                or not isinstance(self.youngs_modulus, numbers.Real)
+                or not self.youngs_modulus > 0.0):
             raise ConfigError(
                 f"Young's modulus must be > 0 (inf for rigid), got {self.youngs_modulus!r}")
-        if not (isinstance(self.poisson_ratio, (int, float))
-                and -1.0 < self.poisson_ratio <= 0.5):
+        if (isinstance(self.poisson_ratio, bool)
+                or not isinstance(self.poisson_ratio, numbers.Real)
+                or not -1.0 < self.poisson_ratio <= 0.5):
             raise ConfigError(
                 f"Poisson's ratio must be in (-1, 0.5], got {self.poisson_ratio!r}")
 
@@ -96,6 +99,8 @@ class HemisphereContact:
     def __post_init__(self) -> None:
         check_positive('fingertip radius', self.radius)
         check_positive('fingertip thickness', self.thickness)
+        if not math.isfinite(self.fingertip.youngs_modulus):
+            raise ConfigError("a soft fingertip needs a finite Young's modulus, got inf")
 
     @property
     def e_star(self) -> float:

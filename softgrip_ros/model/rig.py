@@ -28,9 +28,9 @@ from softgrip_ros.model.contact import (
     REFERENCE_KY_PER_AREA,
     REFERENCE_KZ_PER_AREA,
     PatchStiffness,
+    check_layout,
     check_positive,
     reference_patch,
-    stiffness_coefficients_closed_form,
 )
 from softgrip_ros.model.grasp import ContactFrame, FloatArray, GraspStiffness, force_wrench
 from softgrip_ros.model.hertz import RIGID, HemisphereContact, Material
@@ -87,9 +87,7 @@ class GraspModel:
         if source not in STIFFNESS_SOURCES:
             raise ConfigError(
                 f'stiffness source must be one of {STIFFNESS_SOURCES}, got {source!r}')
-        stiffness_coefficients_closed_form(n, 1.0)  # validates n
-        if isinstance(m, bool) or not isinstance(m, int) or m < 3:
-            raise ConfigError(f'm must be an integer >= 3, got {m!r}')
+        check_layout(m, n, 1.0)
         self.fingertips = fingertips
         self.m = m
         self.n = n
@@ -110,6 +108,10 @@ class GraspModel:
             for tip in fingertips)
         if contact_area is not None:
             check_positive('contact area', contact_area)
+        # Every contact is preloaded by the same grasp force: whether those balance depends on
+        # the geometry alone, so it is checked once here rather than on every rebuild.
+        GraspStiffness(self.frames, np.tile(np.eye(6), (count, 1, 1)), np.ones(count),
+                       transforms=self._transforms)
 
     def contact_states(self, grasp_force: float) -> tuple[ContactState, ...]:
         """Return each contact's area, patch stiffness and validity at this grasp force."""
@@ -135,9 +137,8 @@ class GraspModel:
         The same numbers as :meth:`contact_states` fed through the closed form (a test holds
         the two together), in plain float arithmetic: this runs on every grasp-force update.
         """
-        if not (isinstance(grasp_force, (int, float)) and math.isfinite(grasp_force)
-                and grasp_force > 0.0):
-            raise ConfigError(f'grasp force must be a finite number > 0, got {grasp_force!r}')
+        check_positive('grasp force', grasp_force)
+        grasp_force = float(grasp_force)
         cube_root = grasp_force ** (1.0 / 3.0)
         psi_per_area = self._psi_per_area
         diagonal = []
@@ -156,6 +157,7 @@ class GraspModel:
                 kx = ky = eight_g_star * radius
                 kz = two_e_star * radius
             psi = psi_per_area * area
+            # psi_rx = psi_ry on concentric circles: twist is psi_rx Kx + psi_ry Ky.
             diagonal += (kx, ky, kz, psi * kz, psi * kz, psi * (kx + ky))
         diagonals = np.array(diagonal)
         matrix = (diagonals @ self._outer).reshape(6, 6)
@@ -164,7 +166,7 @@ class GraspModel:
         contact_stiffnesses[:, ::7] = diagonals.reshape(count, 6)
         return GraspStiffness(self.frames, contact_stiffnesses.reshape(count, 6, 6),
                               np.full(count, float(grasp_force)),
-                              matrix=matrix, transforms=self._transforms)
+                              matrix=matrix, transforms=self._transforms, check_balance=False)
 
 
 @dataclass(frozen=True)
@@ -210,7 +212,13 @@ _Yaml12FloatLoader.add_implicit_resolver(
     list('-+0123456789.'))
 
 
-def safe_load_yaml(text: str):
+def shown(value: Any, limit: int = 40) -> str:
+    """Return repr(value), cut short: messages name bad values without quoting whole files."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
+def safe_load_yaml(text: str) -> Any:
     """Parse YAML safely, reading 1.0e6-style numbers as floats."""
     return yaml.load(text, Loader=_Yaml12FloatLoader)
 
@@ -226,14 +234,18 @@ class YamlReader:
         self.source = source
 
     def fail(self, path: str, message: str) -> ConfigError:
-        """Return the error for the value at ``path``."""
-        return ConfigError(f'{self.source}: {path}: {message}')
+        """Return the error for the value at ``path`` ('' for the whole file)."""
+        return ConfigError(f'{self.source}: {path}: {message}' if path
+                           else f'{self.source}: {message}')
 
     def mapping(self, value: Any, path: str, allowed: set[str]) -> Mapping[str, Any]:
         """Return ``value`` as a mapping whose keys are all in ``allowed``."""
+        if value is None and not path:
+            raise self.fail(path, 'the file is empty')
         if not isinstance(value, Mapping):
-            raise self.fail(path, f'must be a mapping, got {type(value).__name__}')
-        unknown = sorted(str(k) for k in value if k not in allowed)
+            what = 'must be a mapping' if path else 'the top level must be a mapping of keys'
+            raise self.fail(path, f'{what}, got {type(value).__name__}')
+        unknown = sorted(str(k)[:40] for k in value if k not in allowed)
         if unknown:
             raise self.fail(f'{path}.{unknown[0]}' if path else unknown[0],
                             f'unknown key (expected one of: {", ".join(sorted(allowed))})')
@@ -258,12 +270,12 @@ class YamlReader:
         if value is None:
             raise self.fail(where, 'missing')
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(where, f'must be a number, got {value!r}')
+            raise self.fail(where, f'must be a number, got {shown(value)}')
         value = float(value)
         if math.isnan(value) or (math.isinf(value) and not allow_inf):
-            raise self.fail(where, f'must be a finite number, got {value!r}')
+            raise self.fail(where, f'must be a finite number, got {shown(value)}')
         if positive and value <= 0.0:
-            raise self.fail(where, f'must be a number > 0, got {value!r}')
+            raise self.fail(where, f'must be a number > 0, got {shown(value)}')
         return value
 
     def integer(self, table: Mapping[str, Any], key: str, path: str, minimum: int) -> int:
@@ -271,7 +283,7 @@ class YamlReader:
         where = self.join(path, key)
         value = self.require(table, key, path)
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise self.fail(where, f'must be an integer >= {minimum}, got {value!r}')
+            raise self.fail(where, f'must be an integer >= {minimum}, got {shown(value)}')
         return value
 
     def vector(self, table: Mapping[str, Any], key: str, path: str) -> FloatArray:
@@ -281,7 +293,7 @@ class YamlReader:
         if (not isinstance(value, list) or len(value) != 3
                 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
                 or not all(math.isfinite(v) for v in value)):
-            raise self.fail(where, f'must be a list of 3 finite numbers, got {value!r}')
+            raise self.fail(where, f'must be a list of 3 finite numbers, got {shown(value)}')
         return np.array(value, dtype=float)
 
     def material(self, table: Mapping[str, Any], path: str, rigid_default: bool) -> Material:
@@ -301,6 +313,10 @@ class YamlReader:
 def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
     """Validate a rig description already parsed from YAML."""
     r = YamlReader(source)
+    if isinstance(data, Mapping) and data and not any(key in TOP_LEVEL_KEYS for key in data):
+        # Nothing of a rig in it: the wrong file. Naming its first key would quote its content.
+        raise r.fail('', 'not a rig description (it has none of the keys object, '
+                     'contact_model, fingertips, grasp_force, external_force)')
     top = r.mapping(data, '', TOP_LEVEL_KEYS)
     obj = r.mapping(r.require(top, 'object', ''), 'object',
                     {'edge_length', 'mass', 'youngs_modulus', 'poisson_ratio'})
@@ -313,7 +329,7 @@ def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
     source_name = model.get('source', 'material')
     if source_name not in STIFFNESS_SOURCES:
         raise r.fail('contact_model.source',
-                     f'must be one of {", ".join(STIFFNESS_SOURCES)}, got {source_name!r}')
+                     f'must be one of {", ".join(STIFFNESS_SOURCES)}, got {shown(source_name)}')
     m = r.integer(model, 'm', 'contact_model', 3)
     n = r.integer(model, 'n', 'contact_model', 1)
     area = (None if model.get('contact_area') is None
@@ -330,14 +346,15 @@ def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
                                     'thickness', 'youngs_modulus', 'poisson_ratio'})
         name = tip.get('name', f'fingertip{index}')
         if not isinstance(name, str) or not name or name in names:
-            raise r.fail(f'{path}.name', f'must be a unique non-empty string, got {name!r}')
+            raise r.fail(f'{path}.name', f'must be a unique non-empty string, got {shown(name)}')
         names.add(name)
         diameter = r.number(tip, 'diameter', path)
         thickness = r.number(tip, 'thickness', path, default=diameter / 2.0)
+        position = r.vector(tip, 'position', path)
+        normal = r.vector(tip, 'normal', path)
+        tangent = r.vector(tip, 'tangent', path)
         try:
-            frame = ContactFrame.from_normal(r.vector(tip, 'position', path),
-                                             r.vector(tip, 'normal', path),
-                                             r.vector(tip, 'tangent', path))
+            frame = ContactFrame.from_normal(position, normal, tangent)
         except ConfigError as exc:
             raise r.fail(path, str(exc)) from None
         geometry = HemisphereContact(diameter / 2.0, thickness,
@@ -372,4 +389,4 @@ def load_rig(path: str | Path) -> RigDescription:
         where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
         problem = getattr(exc, 'problem', None) or 'invalid YAML'
         raise ConfigError(f'{file}: {problem}{where}') from None
-    return parse_rig(data, file.name)
+    return parse_rig(data, str(file))

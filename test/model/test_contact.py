@@ -40,6 +40,11 @@ def test_the_table_check_can_fail():
     assert printed(0.09284, 0.092) and printed(0.19894, 0.199)
 
 
+def three_decimals(exact: float) -> float:
+    """Return the three-decimal cell the paper would print for an exact value (truncated)."""
+    return math.floor(1000 * exact + 1e-9) / 1000
+
+
 def test_the_papers_rotational_stiffness_comes_from_n_8_and_its_differences():
     patch = contact.reference_patch(CM2)
     assert (patch.kx, patch.ky, patch.kz) == pytest.approx((16700.0, 16700.0, 50000.0))
@@ -49,15 +54,32 @@ def test_the_papers_rotational_stiffness_comes_from_n_8_and_its_differences():
     k_rx, k_ry, k_rz = k[3] * 100, k[4] * 100, k[5] * 100
     assert k_rx == pytest.approx(44.762, abs=5e-4) and k_ry == pytest.approx(k_rx)
     assert k_rz == pytest.approx(29.901, abs=5e-4)
-    # The printed 44.75 and 29.89 come from the three-decimal Table 2 cell (0.179 cm^2).
-    cell = TABLE2[7]
-    assert printed(psi.psi_rz / CM2, cell)
-    printed_rx = cell / 2 * 500.0
-    printed_rz = math.floor(cell * 167.0 * 100) / 100
+    # The printed numbers follow from the model's own Table 2 cell for n = 8, in N/cm.
+    cell = three_decimals(psi.psi_rz / CM2)
+    kz_n_per_cm, kx_n_per_cm = patch.kz / 100, patch.kx / 100
+    printed_rx = round(cell / 2 * kz_n_per_cm, 2)
+    printed_rz = math.floor(cell * kx_n_per_cm * 100) / 100
     assert (printed_rx, printed_rz) == (44.75, 29.89)
     # Reference 35: k_rx = k_ry = 42, k_rz = 27; the paper's differences 6.5 % and 10.7 %.
     assert math.floor(1000 * (printed_rx - 42) / 42) / 10 == 6.5
     assert round(100 * (printed_rz - 27) / 27, 1) == 10.7
+    # Any other n gives other numbers: the check can fail.
+    other = three_decimals(contact.stiffness_coefficients(3, 7, CM2).psi_rz / CM2)
+    assert round(other / 2 * kz_n_per_cm, 2) != 44.75
+
+
+def test_the_twist_term_pairs_each_spring_with_the_offset_across_it():
+    # An elliptic point set: psi_rx != psi_ry, so the pairing of Kx and Ky shows.
+    angles = np.arange(8) * math.pi / 4
+    points = np.column_stack([0.006 * np.cos(angles), 0.002 * np.sin(angles), np.zeros(8)])
+    patch = contact.PatchStiffness(1000.0, 5000.0, 20000.0)
+    screw = contact.contact_stiffness(points, np.array([patch.kx, patch.ky, patch.kz]) / 8)
+    psi = contact.StiffnessCoefficients(float(np.mean(points[:, 1] ** 2)),
+                                        float(np.mean(points[:, 0] ** 2)), 0.0)
+    closed = contact.closed_form_contact_stiffness(psi, patch)
+    assert np.allclose(screw, closed, rtol=1e-12, atol=1e-9)
+    swapped = psi.psi_rx * patch.ky + psi.psi_ry * patch.kx
+    assert not math.isclose(screw[5, 5], swapped, rel_tol=0.1)
 
 
 def test_the_text_choice_m3_n3_would_give_other_numbers():
@@ -145,6 +167,10 @@ def test_reference_stiffness_is_linear_in_area_and_the_screw_sum_in_k(area, fact
     base = contact.reference_patch(area)
     scaled = contact.reference_patch(area * factor)
     assert scaled.kz == pytest.approx(base.kz * factor, rel=1e-12)
+    per_area = tuple(v * factor for v in contact.REFERENCE_PER_AREA)
+    stiffer = contact.reference_patch(area, per_area)
+    assert (stiffer.kx, stiffer.ky, stiffer.kz) == pytest.approx(
+        (base.kx * factor, base.ky * factor, base.kz * factor), rel=1e-12)
     k1 = contact.patch_contact_stiffness(3, 3, area, base)
     k2 = contact.patch_contact_stiffness(
         3, 3, area, contact.PatchStiffness(base.kx * factor, base.ky * factor, base.kz * factor))
@@ -165,10 +191,16 @@ def test_si_in_si_out_for_one_square_centimetre():
     (3, 1, math.nan, 'area must be a finite number > 0'),
     (3, 1, math.inf, 'area must be a finite number > 0'),
     (3.5, 1, CM2, 'm must be an integer >= 3'),
+    (1000, 1000, CM2, 'at most 100000 points'),
 ])
 def test_bad_layouts_are_refused_by_name(m, n, area, message):
     with pytest.raises(ConfigError, match=message):
         contact.concentric_points(m, n, area)
+
+
+def test_numpy_numbers_are_numbers():
+    points = contact.concentric_points(np.int64(3), np.int64(2), np.float32(1e-4))
+    assert points.shape == (6, 3)
 
 
 def test_bad_springs_are_refused():

@@ -231,3 +231,59 @@ def test_si_in_si_out_a_change_of_length_unit_scales_each_block_by_its_dimension
     scale = np.diag([cm ** -0.5] * 3 + [cm ** 0.5] * 3)
     expected = scale @ k_si @ scale
     assert np.allclose(k_cm, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_a_direction_that_barely_rotates_the_object_is_refused_not_answered():
+    stiffness = rig_model().stiffness(30.0)
+    # Almost along the line through the centre: the rotation is all but blind to it.
+    towards_centre = -unit(VERTEX)
+    skewed = unit(towards_centre + 1e-6 * np.array([0.0, 1.0, -1.0]))
+    with pytest.raises(UnobservableError, match='barely rotates'):
+        stiffness.inverter(VERTEX, skewed)
+    # The rig's own F1 is well observed, and the condition says how well.
+    inverter = stiffness.inverter(VERTEX, PUSH)
+    assert 1.0 <= inverter.condition < 1e3
+
+
+def test_predictions_outside_the_small_displacement_range_are_flagged():
+    stiffness = rig_model().stiffness(30.0)
+    assert stiffness.predict(PUSH, VERTEX).small_displacement
+    assert not stiffness.predict([0.0, 0.0, -100.0], VERTEX).small_displacement
+
+
+def test_a_nearly_dependent_stiffness_is_refused():
+    rng = np.random.default_rng(3)
+    basis = rng.normal(size=(6, 5))
+    nearly = basis @ basis.T + 1e-14 * np.eye(6)
+    frame = ContactFrame.from_normal([0, 0, 0], [0, 0, 1], [1, 0, 0])
+    with pytest.raises(UnobservableError, match='scaled condition'):
+        GraspStiffness([frame], [nearly])
+
+
+def test_contact_stiffnesses_must_be_symmetric_6x6():
+    frame = ContactFrame.from_normal([0, 0, 0], [0, 0, 1], [1, 0, 0])
+    with pytest.raises(ConfigError, match='6x6'):
+        grasp_stiffness([frame], [np.ones(6)])
+    lopsided = np.eye(6)
+    lopsided[0, 1] = 1.0
+    with pytest.raises(ConfigError, match='symmetric'):
+        grasp_stiffness([frame], [lopsided])
+
+
+def test_unbalanced_preloads_are_refused():
+    model = rig_model()
+    frames = model.frames
+    k_c = [np.eye(6)] * 2
+    GraspStiffness(frames, k_c, [30.0, 30.0])  # opposing fingertips balance
+    with pytest.raises(ConfigError, match='do not balance'):
+        GraspStiffness(frames, k_c, [30.0, 20.0])
+
+
+def test_the_fast_rebuild_equals_the_screw_sum_with_a_fixed_area_too():
+    for source in ('material', 'reference'):
+        model = rig_model(source, contact_area=0.5e-4)
+        states = model.contact_states(30.0)
+        k_c = [contact.patch_contact_stiffness(3, 3, s.area, s.patch) for s in states]
+        slow = grasp_stiffness(model.frames, k_c)
+        assert np.allclose(model.stiffness(np.float64(30.0)).matrix, slow, rtol=1e-9,
+                           atol=1e-9 * np.abs(slow).max())

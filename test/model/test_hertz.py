@@ -6,6 +6,7 @@ import math
 
 from hypothesis import given
 from hypothesis import strategies as st
+import numpy as np
 import pytest
 
 from softgrip_ros.errors import ConfigError
@@ -87,3 +88,10 @@ def test_bad_forces_and_geometry_are_refused():
             tip.at_force(force)
     with pytest.raises(ConfigError, match='fingertip radius'):
         HemisphereContact(-0.01, 0.01, SILICONE)
+
+
+def test_a_rigid_fingertip_is_refused_and_numpy_numbers_are_accepted():
+    with pytest.raises(ConfigError, match='finite Young'):
+        HemisphereContact(0.01, 0.01, Material(math.inf, 0.3))
+    tip = HemisphereContact(np.float64(0.01), 0.01, Material(np.float32(1e6), np.float64(0.5)))
+    assert tip.at_force(np.int64(30)).normal_stiffness == pytest.approx(14.7e3, abs=50)

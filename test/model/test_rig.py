@@ -100,3 +100,21 @@ def test_the_rig_defines_a_usable_grasp_model():
     stiffness = rig.grasp_model().stiffness(rig.grasp_force)
     d = stiffness.displacement(rig.external_wrench(10.0))
     assert np.all(np.isfinite(d)) and d[0] < 0
+
+
+def test_messages_name_the_key_once_and_handle_odd_files(raw, tmp_path):
+    data = mutate(raw, ('fingertips', 0, 'position'), [0.0, float('nan'), 0.0])
+    with pytest.raises(ConfigError) as info:
+        parse_rig(data)
+    assert str(info.value).count('rig.yaml') == 1
+    assert 'fingertips[0].position: must be a list of 3 finite numbers' in str(info.value)
+    empty = tmp_path / 'empty.yaml'
+    empty.write_text('')
+    with pytest.raises(ConfigError, match='empty.yaml: the file is empty'):
+        load_rig(empty)
+    with pytest.raises(ConfigError, match='not a rig description'):
+        parse_rig({'password': 'hunter2'})
+    long_value = mutate(raw, ('grasp_force',), 'x' * 500)
+    with pytest.raises(ConfigError) as info:
+        parse_rig(long_value)
+    assert len(str(info.value)) < 120
