@@ -134,7 +134,11 @@ class _Contact:
 
 
 class RigPhysics:
-    """The fake rig's plant; step it with the two motor drives (fractions of full force)."""
+    """The fake rig's plant; step it with the two motor drives (fractions of full force).
+
+    Both contact beds are evaluated together: their points are stacked (the same grid under
+    each fingertip), so a step costs the same few dozen array operations whatever the grid.
+    """
 
     def __init__(self, rig: RigDescription, params: PhysicsParams) -> None:
         if len(rig.fingertips) != 2:
@@ -148,134 +152,142 @@ class RigPhysics:
         self.mass = rig.mass
         self.inertia = rig.mass * rig.edge_length ** 2 / 6.0
         self._inverse_mass = np.array([1.0 / self.mass] * 3 + [1.0 / self.inertia] * 3)
-        self._contacts = [_Contact(rig, k, params.contact_offsets[k], params.rings,
-                                   params.sectors) for k in range(2)]
-        # Motor axes: motor 1 drives fingertip 0 along its normal; fingertip 1 is fixed.
-        self._axes = np.array([self._contacts[0].normal, rig.external_force.direction])
+        contacts = [_Contact(rig, k, params.contact_offsets[k], params.rings, params.sectors)
+                    for k in range(2)]
+        per = len(contacts[0].points)
+        self._per = per
+        # (2, M) per-point arrays and (2, ...) per-contact constants.
+        self._normals = np.array([c.normal for c in contacts])
+        self._radius = np.array([c.radius for c in contacts])
+        self._e_star = np.array([c.e_star for c in contacts])
+        self._g_star = np.array([c.g_star for c in contacts])
+        self._k_bed = np.array([c.k_bed for c in contacts])[:, None]
+        self._area = np.array([c.area for c in contacts])
+        self._rho_sq_over_r = np.array([c.rho_sq_over_r for c in contacts])
+        self._rho_sq = self._rho_sq_over_r * self._radius[:, None]
+        self._jn = np.array([c.normal_jacobian for c in contacts])            # (2, M, 6)
+        jac = np.array([c.jacobian.reshape(per, 3, 6) for c in contacts])     # (2, M, 3, 6)
+        # Tangential part of each point's motion: (I - n n^T) J, precomputed.
+        projector = np.eye(3) - np.einsum('ki,kj->kij', self._normals, self._normals)
+        self._jt = np.einsum('kab,kmbj->kmaj', projector, jac).reshape(2, per * 3, 6)
+        self._centre_rows = np.array([c.centre_normal_row for c in contacts])  # (2, 6)
+        self._twist_rows = np.concatenate([np.zeros((2, 3)), self._normals], axis=1)
+        self._points = [c.points for c in contacts]
         axis, point = rig.external_force.direction, rig.external_force.point
         # Motion of the vertex along the probe axis per [d; theta], and the wrench per newton.
         self._probe_row = np.concatenate([axis, np.cross(point, axis)])
         self._motors = (params.grasp_motor, params.push_motor)
+        self._lag = np.array([1.0 - math.exp(-self.dt / m.electrical_time_constant)
+                              for m in self._motors])
+        self._full_force = np.array([m.max_force for m in self._motors])
+        self._friction = np.array([m.viscous_friction for m in self._motors])
+        self._rod_mass = np.array([m.moving_mass for m in self._motors])
         self.state = PhysicsState(np.zeros(6), np.zeros(6), np.zeros(2), np.zeros(2),
                                   np.zeros(2))
         # Where each contact was made (the stick reference of its tangential springs).
-        self._stick = [np.zeros(6), np.zeros(6)]
-        self._touching = [False, False]
-        self._update_stick(self.state)
+        self._stick = np.zeros((2, 6))
+        self._touching = np.zeros(2, dtype=bool)
         self._last = self._forces(self.state)
 
     # Forces ----------------------------------------------------------------------------------
 
-    def _contact_state(self, c: _Contact, apex: float, pose: FloatArray) -> tuple:
-        """Return overlap per point, the in-contact mask, centre indentation and radius."""
-        normal_disp = c.normal_jacobian @ pose
-        overlap = apex - normal_disp - c.rho_sq_over_r
-        inside = overlap > 0.0
-        indentation = max(apex - float(c.centre_normal_row @ pose), 0.0)
-        return overlap, inside, indentation, math.sqrt(c.radius * indentation)
+    def _overlap(self, s: PhysicsState) -> FloatArray:
+        """Return each point's overlap (2, M): apex advance less face motion less curvature."""
+        apex = np.array([s.rod_position[0], 0.0])
+        return apex[:, None] - self._jn @ s.pose - self._rho_sq_over_r
+
+    def _shares(self, inside: FloatArray, contact_radius: FloatArray) -> FloatArray:
+        """Return each point's share of its contact's tangential stiffness, (2, M).
+
+        Weighted like Hertz pressure, sqrt(1 - r^2/a^2), which falls to zero at the rim, so a
+        ring that enters or leaves the contact as the load changes moves the total smoothly.
+        """
+        a_sq = np.maximum(contact_radius * contact_radius, 1e-30)[:, None]
+        weight = self._area * np.sqrt(np.maximum(1.0 - self._rho_sq / a_sq, 0.0)) * inside
+        total = weight.sum(axis=1)
+        if total.min() <= 0.0:
+            # A contact touching only through tilt, with no overlap at its centre, shares by
+            # area; one not touching at all has nothing to share.
+            flat = self._area * inside
+            weight = np.where((total > 0.0)[:, None], weight, flat)
+            total = np.maximum(weight.sum(axis=1), 1e-300)
+        return weight / total[:, None]
 
     def _forces(self, s: PhysicsState) -> tuple:
-        wrench = np.zeros(6)
-        contact_wrenches = np.zeros((2, 6))
-        normal_loads = np.zeros(2)
-        indentation = np.zeros(2)
+        overlap = self._overlap(s)
+        inside = overlap > 0.0
+        self._update_stick(s, inside)
+        indentation = np.maximum(np.array([s.rod_position[0], 0.0]) - self._centre_rows @ s.pose,
+                                 0.0)
+        contact_radius = np.sqrt(self._radius * indentation)
+        share = self._shares(inside, contact_radius)
+        kn = 2.0 * self._e_star * contact_radius
+        kt = 8.0 * self._g_star * contact_radius
         zeta = self.params.damping_ratio
-        for k, c in enumerate(self._contacts):
-            apex = s.rod_position[0] if k == 0 else 0.0
-            apex_rate = s.rod_velocity[0] if k == 0 else 0.0
-            overlap, inside, indentation[k], contact_radius = self._contact_state(c, apex, s.pose)
-            if not inside.any():
-                continue
-            share = self._tangential_share(c, inside, contact_radius)
-            kn = 2.0 * c.e_star * contact_radius
-            kt = 8.0 * c.g_star * contact_radius
-            # Viscous parts from the contact's damping ratio: normal and sliding against the
-            # cube's mass, twisting about the normal against its inertia (that mode is soft and
-            # would otherwise ring for seconds).
-            cn = 2.0 * zeta * math.sqrt(kn * self.mass)
-            ct = 2.0 * zeta * math.sqrt(kt * self.mass)
-            k_twist = kt * float(share @ (c.rho_sq_over_r * c.radius))
-            c_twist = 2.0 * zeta * math.sqrt(k_twist * self.inertia)
-            closing = apex_rate - c.normal_jacobian @ s.twist
-            pressure = c.k_bed * np.sqrt(np.where(inside, overlap, 0.0))
-            # A soft contact pushes and never pulls, damping included.
-            normal = np.maximum(pressure * c.area + cn * share * closing, 0.0)
-            shear = (c.jacobian @ (s.pose - self._stick[k])).reshape(-1, 3)
-            shear -= np.outer(shear @ c.normal, c.normal)
-            velocity = (c.jacobian @ s.twist).reshape(-1, 3)
-            sliding = velocity - np.outer(velocity @ c.normal, c.normal)
-            point_forces = (np.outer(normal, c.normal) - (kt * share)[:, None] * shear
-                            - (ct * share)[:, None] * sliding)
-            contact_wrenches[k] = c.jacobian.T @ point_forces.ravel()
-            contact_wrenches[k, 3:] -= c_twist * float(s.twist[3:] @ c.normal) * c.normal
-            normal_loads[k] = float(normal.sum())
-            wrench += contact_wrenches[k]
+        # Viscous parts from the contact's damping ratio: normal and sliding against the cube's
+        # mass, twisting about the normal against its inertia (that mode is soft and would
+        # otherwise ring for seconds).
+        cn = (2.0 * zeta) * np.sqrt(kn * self.mass)
+        ct = (2.0 * zeta) * np.sqrt(kt * self.mass)
+        k_twist = kt * (share * self._rho_sq).sum(axis=1)
+        c_twist = (2.0 * zeta) * np.sqrt(k_twist * self.inertia)
+        closing = np.array([s.rod_velocity[0], 0.0])[:, None] - self._jn @ s.twist
+        pressure = self._k_bed * np.sqrt(np.maximum(overlap, 0.0))
+        # A soft contact pushes and never pulls, damping included.
+        normal = np.maximum(pressure * self._area + cn[:, None] * share * closing, 0.0)
+        count = self._per
+        shear = np.matmul(self._jt, (s.pose - self._stick)[:, :, None]).reshape(2, count, 3)
+        sliding = (self._jt @ s.twist).reshape(2, count, 3)
+        tangential = -(shear * (kt[:, None] * share)[:, :, None]
+                       + sliding * (ct[:, None] * share)[:, :, None])
+        contact_wrenches = (np.matmul(normal[:, None, :], self._jn)[:, 0, :]
+                            + np.matmul(tangential.reshape(2, 1, 3 * count), self._jt)[:, 0, :])
+        contact_wrenches -= (c_twist * (self._twist_rows @ s.twist))[:, None] * self._twist_rows
+        normal_loads = normal.sum(axis=1)
+        wrench = contact_wrenches.sum(axis=0)
         # Motor 2's probe on the vertex: a stiff spring-damper that only pushes.
         push = 0.0
         penetration = s.rod_position[1] - float(self._probe_row @ s.pose)
         if penetration > 0.0:
             kp = self.params.pusher_stiffness
             cp = 2.0 * zeta * math.sqrt(kp * self.mass)
-            closing = s.rod_velocity[1] - float(self._probe_row @ s.twist)
-            push = max(kp * penetration + cp * closing, 0.0)
-            wrench += push * self._probe_row
+            closing_probe = s.rod_velocity[1] - float(self._probe_row @ s.twist)
+            push = max(kp * penetration + cp * closing_probe, 0.0)
+            wrench = wrench + push * self._probe_row
         return wrench, contact_wrenches, normal_loads, push, indentation
 
-    def _update_stick(self, s: PhysicsState) -> None:
+    def _update_stick(self, s: PhysicsState, inside: FloatArray) -> None:
         """Re-anchor a contact's tangential springs where it touches down again.
 
         Stick, no slip: the springs pull a contact back to where it was made, not to the cube's
         rest pose, so a cube that drifted while free is not yanked when it is grasped again.
         """
-        for k, c in enumerate(self._contacts):
-            apex = s.rod_position[0] if k == 0 else 0.0
-            touching = bool((apex - c.normal_jacobian @ s.pose - c.rho_sq_over_r > 0.0).any())
-            if touching and not self._touching[k]:
-                self._stick[k] = s.pose.copy()
-            self._touching[k] = touching
-
-    @staticmethod
-    def _tangential_share(c: _Contact, inside: FloatArray, contact_radius: float) -> FloatArray:
-        """Return each point's share of the tangential stiffness, weighted like Hertz pressure.
-
-        Weights sqrt(1 - r^2/a^2) fall to zero at the rim, so a ring that enters or leaves
-        the contact as the load changes moves the total smoothly rather than in steps.
-        """
-        if contact_radius <= 0.0:
-            return c.area * inside / max(float((c.area * inside).sum()), 1e-30)
-        rim = 1.0 - c.rho_sq_over_r * c.radius / contact_radius ** 2
-        weight = c.area * np.sqrt(np.clip(rim, 0.0, 1.0)) * inside
-        total = float(weight.sum())
-        if total <= 0.0:
-            weight = c.area * inside
-            total = float(weight.sum())
-        return weight / total
+        touching = inside.any(axis=1)
+        new = touching & ~self._touching
+        if new.any():
+            self._stick[new] = s.pose
+        self._touching = touching
 
     # Stepping --------------------------------------------------------------------------------
 
     def step(self, drive: tuple[float, float] | FloatArray) -> Measurements:
-        """Advance one physics period with the motor drives in [-1, 1] (clipped)."""
+        """Advance one physics period with the motor drives in [-1, 1] (clipped; nan is 0)."""
         s = self.state
         dt = self.dt
         wrench, _, normal_loads, push, _ = self._last
-        drive = np.clip(np.nan_to_num(np.asarray(drive, dtype=float), nan=0.0), -1.0, 1.0)
-        # Electrical lag: exact first-order response over one period.
-        for i, motor in enumerate(self._motors):
-            target = drive[i] * motor.max_force
-            alpha = 1.0 - math.exp(-dt / motor.electrical_time_constant)
-            s.motor_force[i] += alpha * (target - s.motor_force[i])
+        first, second = (float(v) for v in drive)
+        target = np.array([min(max(v, -1.0), 1.0) if v == v else 0.0 for v in (first, second)])
+        # Electrical lag: the exact first-order response over one period.
+        s.motor_force += self._lag * (target * self._full_force - s.motor_force)
         # Rods: actuator force against friction and the load they push.
         loads = np.array([normal_loads[0], push])
-        for i, motor in enumerate(self._motors):
-            accel = (s.motor_force[i] - motor.viscous_friction * s.rod_velocity[i]
-                     - loads[i]) / motor.moving_mass
-            s.rod_velocity[i] += accel * dt
-            s.rod_position[i] += s.rod_velocity[i] * dt
+        s.rod_velocity += (s.motor_force - self._friction * s.rod_velocity - loads) \
+            / self._rod_mass * dt
+        s.rod_position += s.rod_velocity * dt
         acceleration = wrench * self._inverse_mass
         s.twist += acceleration * dt
         s.pose += s.twist * dt
         s.time += dt
-        self._update_stick(s)
         self._last = self._forces(s)
         return self.measure(acceleration)
 
@@ -285,31 +297,28 @@ class RigPhysics:
         wrench, contact_wrenches, normal_loads, push, indentation = self._last
         if acceleration is None:
             acceleration = wrench * self._inverse_mass
+        # _forces makes fresh arrays each step, so only the state's own arrays need copying.
         return Measurements(s.time, s.pose.copy(), s.twist.copy(), acceleration,
-                            contact_wrenches[:, :3].copy(), contact_wrenches[:, 3:].copy(),
+                            contact_wrenches[:, :3], contact_wrenches[:, 3:],
                             float(normal_loads[0]), float(push), s.motor_force.copy(),
-                            indentation.copy())
+                            indentation)
 
     def energy(self) -> float:
-        """Return kinetic plus elastic energy (J): cube, rods and contact beds."""
+        """Return kinetic plus elastic energy (J): cube, rods, contact beds and probe."""
         s = self.state
         kinetic = 0.5 * self.mass * float(s.twist[:3] @ s.twist[:3]) \
-            + 0.5 * self.inertia * float(s.twist[3:] @ s.twist[3:])
-        kinetic += sum(0.5 * m.moving_mass * float(v) ** 2
-                       for m, v in zip(self._motors, s.rod_velocity))
-        elastic = 0.0
-        for k, c in enumerate(self._contacts):
-            apex = s.rod_position[0] if k == 0 else 0.0
-            overlap, inside, _, contact_radius = self._contact_state(c, apex, s.pose)
-            # Integral of k sqrt(h) dh over each point's area.
-            elastic += float((2.0 / 3.0) * c.k_bed
-                             * (np.maximum(overlap, 0.0) ** 1.5 * c.area).sum())
-            if inside.any():
-                kt = 8.0 * c.g_star * contact_radius
-                share = self._tangential_share(c, inside, contact_radius)
-                shear = (c.jacobian @ (s.pose - self._stick[k])).reshape(-1, 3)
-                shear -= np.outer(shear @ c.normal, c.normal)
-                elastic += 0.5 * kt * float(share @ (shear ** 2).sum(axis=1))
+            + 0.5 * self.inertia * float(s.twist[3:] @ s.twist[3:]) \
+            + 0.5 * float(self._rod_mass @ s.rod_velocity ** 2)
+        overlap = np.maximum(self._overlap(s), 0.0)
+        # Integral of k sqrt(h) dh over each point's area.
+        elastic = float(((2.0 / 3.0) * self._k_bed * overlap ** 1.5 * self._area).sum())
+        indentation = np.maximum(np.array([s.rod_position[0], 0.0]) - self._centre_rows @ s.pose,
+                                 0.0)
+        contact_radius = np.sqrt(self._radius * indentation)
+        share = self._shares(overlap > 0.0, contact_radius)
+        kt = 8.0 * self._g_star * contact_radius
+        shear = np.matmul(self._jt, (s.pose - self._stick)[:, :, None]).reshape(2, -1, 3)
+        elastic += 0.5 * float((kt[:, None] * share * (shear ** 2).sum(axis=2)).sum())
         penetration = s.rod_position[1] - float(self._probe_row @ s.pose)
         if penetration > 0.0:
             elastic += 0.5 * self.params.pusher_stiffness * penetration ** 2
