@@ -1,0 +1,94 @@
+"""Emulated serial ports: real ptys at symlinks, opened by the real driver stack."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
+from softgrip_ros.devices.transport import SerialPort
+from softgrip_ros.errors import ConfigError
+from softgrip_ros.sim.pty import PtyPort, default_run_dir
+
+
+def wait_for(predicate, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_every_byte_value_passes_unchanged_both_ways(tmp_path):
+    port = PtyPort(tmp_path, 'ttyCELLS')
+    host = SerialPort(str(port.path), 115200, timeout=0.05)
+    try:
+        payload = bytes(range(256)) * 4
+        assert port.write(payload) == len(payload)
+        received = b''
+        while len(received) < len(payload):
+            chunk = host.read(512)
+            assert chunk, 'the host saw fewer bytes than were sent'
+            received += chunk
+        assert received == payload  # no CR/LF translation, no flow control
+        assert port.read() == b''    # and no echo of the device's own bytes
+    finally:
+        host.close()
+        port.close()
+
+
+def test_host_to_device_bytes_arrive_whole(tmp_path):
+    port = PtyPort(tmp_path, 'ttyMOTORS')
+    host = SerialPort(str(port.path), 115200, timeout=0.05)
+    try:
+        host.write(bytes(range(256)))
+        got = b''
+        deadline = time.monotonic() + 5
+        while len(got) < 256 and time.monotonic() < deadline:
+            got += port.read()
+        assert got == bytes(range(256))
+    finally:
+        host.close()
+        port.close()
+
+
+def test_unplug_and_replug_reach_the_driver_as_a_usb_cable_would(tmp_path):
+    port = PtyPort(tmp_path, 'ttyIMU')
+    inits = []
+    link = DeviceLink(lambda: SerialPort(str(port.path), 460800, timeout=0.05),
+                      initialise=inits.append, backoff=Backoff(0.02, 2.0, 0.1))
+    try:
+        assert link.ensure_open()
+        port.write(b'hello')
+        assert wait_for(lambda: link.read(64) == b'hello')
+        port.unplug()
+        assert not port.path.exists()
+        assert wait_for(lambda: (link.read(64), link.state)[1] is LinkState.DISCONNECTED)
+        port.plug()
+        assert wait_for(lambda: (link.read(64), link.state)[1] is LinkState.CONNECTED)
+        assert len(inits) == 2
+        port.write(b'again')
+        assert wait_for(lambda: link.read(64) == b'again')
+    finally:
+        link.close()
+        port.close()
+
+
+def test_writes_without_a_reader_never_block(tmp_path):
+    port = PtyPort(tmp_path, 'ttyNOBODY')
+    try:
+        sent = sum(port.write(b'x' * 4096) for _ in range(64))
+        assert sent < 64 * 4096 and port.dropped_bytes == 64 * 4096 - sent
+    finally:
+        port.close()
+
+
+def test_names_and_run_dir(tmp_path, monkeypatch):
+    with pytest.raises(ConfigError):
+        PtyPort(tmp_path, '../escape')
+    monkeypatch.setenv('XDG_RUNTIME_DIR', str(tmp_path))
+    assert default_run_dir() == tmp_path / 'softgrip_ros'
+    monkeypatch.delenv('XDG_RUNTIME_DIR')
+    assert default_run_dir().name.startswith('softgrip_ros-')
