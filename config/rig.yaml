@@ -53,6 +53,22 @@ motors:                     # the linear motors' drivers; physical constants fee
     viscous_friction: 15.0
     electrical_time_constant: 0.002
 
+imu:                        # the MPU6050 on the cube
+  position: [0.0, 0.0, 0.040]   # m, object frame; its axes are the cube's
+
+load_cells:                 # HX711 amplifiers at gain 128 (the fake rig emulates these numbers)
+  rate: 80.0                # samples/s: 10 or 80
+  grasp:                    # in motor 1's force path
+    offset: -35000          # counts at zero force
+    counts_per_newton: 20000
+    noise: 40               # counts rms
+    drift: 0.5              # counts/s
+  push:                     # in motor 2's force path
+    offset: 12000
+    counts_per_newton: 40000
+    noise: 40
+    drift: 0.5
+
 fake_rig:                   # what only the simulation needs (docs/FAKE_RIG.md)
   physics_rate: 1000.0      # Hz
   contact_offsets:          # m, each contact's [x, y] offset from its face centre, contact frame

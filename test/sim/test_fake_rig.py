@@ -1,0 +1,124 @@
+"""The fake rig end to end: real pyserial and the real parsers on its ports, no hardware."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import protocol
+from softgrip_ros.devices.transport import SerialPort
+from softgrip_ros.errors import DeviceError
+from softgrip_ros.model.rig import load_rig
+from softgrip_ros.sim.fake_rig import FakeRig
+
+RIG = Path(__file__).resolve().parents[2] / 'config/rig.yaml'
+
+
+class Host:
+    """The driver side of one port: pyserial and a parser."""
+
+    def __init__(self, path):
+        self.port = SerialPort(str(path), 460800, timeout=0.01)
+        self.parser = protocol.BinaryParser()
+        self.frames = []
+
+    def poll(self):
+        if self.port is None:
+            return
+        while True:
+            try:
+                data = self.port.read(4096)
+            except DeviceError:
+                self.port.close()
+                self.port = None  # unplugged: this host is gone, as a driver's port would be
+                return
+            if not data:
+                return
+            self.frames += self.parser.feed(data)
+
+    def of(self, kind):
+        return [f for f in self.frames if isinstance(f.message, kind)]
+
+
+@pytest.fixture
+def rig(tmp_path):
+    fake = FakeRig(load_rig(RIG), run_dir=tmp_path, seed=5)
+    hosts = {name: Host(port.path) for name, port in fake.ports.items()}
+    yield fake, hosts
+    for host in hosts.values():
+        if host.port is not None:
+            host.port.close()
+    fake.close()
+
+
+def run(fake, hosts, seconds, commands=None):
+    seq = 0
+    for step in range(round(seconds * 1000)):
+        if commands is not None and step % 5 == 0:
+            for motor, drive in enumerate(commands):
+                hosts['motors'].port.write(protocol.encode(
+                    protocol.MotorCommand(motor, True, drive, 100), seq, 0))
+                seq += 1
+        fake.step()
+        if step % 10 == 0:
+            for host in hosts.values():
+                host.poll()
+    for host in hosts.values():
+        host.poll()
+
+
+def test_the_devices_stream_the_true_state_through_real_ports(rig):
+    fake, hosts = rig
+    run(fake, hosts, 1.0)
+    imu = hosts['imu'].of(protocol.ImuRaw)
+    assert len(imu) == pytest.approx(1000, abs=5)
+    # At rest the accelerometer reads +1 g along the cube's z (the support carries it).
+    assert np.mean([f.message.accel[2] for f in imu]) == pytest.approx(16384, abs=600)
+    cells = hosts['load_cells'].of(protocol.LoadCellRaw)
+    assert len(cells) == pytest.approx(80, abs=2)
+    assert np.mean([f.message.counts[0] for f in cells]) == pytest.approx(-35000, abs=100)
+    assert hosts['motors'].of(protocol.Heartbeat)
+    for host in hosts.values():
+        assert host.parser.stats.dropped == 0 and host.parser.stats.lost_frames == 0
+
+
+def test_a_commanded_grasp_is_measured_and_released_when_commands_stop(rig):
+    fake, hosts = rig
+    run(fake, hosts, 1.5, commands=(0.5, 0.0))  # 30 N on motor 1
+    assert fake.last.grasp_load == pytest.approx(30.0, rel=0.01)
+    cells = hosts['load_cells'].of(protocol.LoadCellRaw)
+    assert cells[-1].message.counts[0] == pytest.approx(-35000 + 20000 * 30.0, abs=500)
+    acks = [f.message for f in hosts['motors'].of(protocol.MotorAck) if f.message.motor == 0]
+    assert acks and all(a.applied == pytest.approx(0.5) for a in acks[-10:])
+    # The host falls silent: the driver firmware zeroes the motor after its timeout.
+    run(fake, hosts, 1.0)
+    assert fake.motor_board.drives(fake.time) == (0.0, 0.0)
+    assert fake.last.grasp_load < 1.0
+
+
+def test_the_imu_sees_the_cube_turn_under_f1(rig):
+    fake, hosts = rig
+    run(fake, hosts, 1.5, commands=(0.5, 0.0))
+    hosts['imu'].frames.clear()
+    run(fake, hosts, 0.3, commands=(0.5, 0.5))  # 10 N of F1 arrives
+    gyro = np.array([f.message.gyro for f in hosts['imu'].of(protocol.ImuRaw)])
+    # theta_y turns negative and theta_z positive (docs/MODEL.md); rates in counts.
+    peak = gyro[np.abs(gyro[:, 1]).argmax()]
+    assert peak[1] < -reg.gyro_scale(0) * 0.05 and gyro[:, 2].max() > reg.gyro_scale(0) * 0.05
+
+
+def test_unplugging_one_port_leaves_the_others_streaming(rig):
+    fake, hosts = rig
+    run(fake, hosts, 0.2)
+    fake.ports['imu'].unplug()
+    cells_before = len(hosts['load_cells'].of(protocol.LoadCellRaw))
+    run(fake, hosts, 0.2)
+    assert hosts['imu'].port is None  # its host saw the unplug as an error
+    assert len(hosts['load_cells'].of(protocol.LoadCellRaw)) > cells_before
+    fake.ports['imu'].plug()
+    hosts['imu'] = Host(fake.ports['imu'].path)  # a driver reopens the same path
+    run(fake, hosts, 0.2)
+    assert len(hosts['imu'].of(protocol.ImuRaw)) > 150
