@@ -28,6 +28,7 @@ setup(
     entry_points={
         'console_scripts': [
             'softgrip = softgrip_ros.cli:main',
+            'fake_rig = softgrip_ros.nodes.fake_rig:main',
         ],
     },
 )

@@ -11,10 +11,14 @@ import json
 import os
 from pathlib import Path
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
+import rclpy
+import rclpy.executors
 from test_package import console_scripts
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -71,3 +75,35 @@ def test_softgrip_runs_from_the_colcon_install_with_ros_args(workspace):
                          timeout=60)
     assert psi.returncode == 0, psi.stderr
     assert json.loads(psi.stdout)['psi_rx'] == pytest.approx(1.0e-4 / (2.0 * 3.141592653589793))
+
+
+def test_fake_rig_comes_up_on_the_ros_graph_and_stops_cleanly_on_sigint(workspace, tmp_path):
+    ws, env = workspace
+    exe = ros2run_resolve(env, 'softgrip_ros', 'fake_rig')
+    run_dir = tmp_path / 'ports'
+    process = subprocess.Popen(
+        [str(exe), '--ros-args', '-r', '__node:=rig_under_test', '-p', f'run_dir:={run_dir}'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    watcher = rclpy.create_node('graph_watcher', context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(watcher)
+    try:
+        deadline = time.monotonic() + 30
+        seen = False
+        while time.monotonic() < deadline and not seen:
+            executor.spin_once(timeout_sec=0.2)
+            seen = 'rig_under_test' in watcher.get_node_names()
+            assert process.poll() is None, process.stdout.read()
+        assert seen, 'fake_rig did not appear on the ROS graph'
+        assert (run_dir / 'motors').is_symlink()
+    finally:
+        executor.shutdown()
+        watcher.destroy_node()
+        rclpy.try_shutdown(context=context)
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=30)
+    assert process.returncode == 0, output
+    assert f'motors port: {run_dir / "motors"}' in output
+    assert not (run_dir / 'motors').exists()  # ports unplugged on the way out

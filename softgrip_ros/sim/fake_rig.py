@@ -113,6 +113,8 @@ class FakeRig:
         self.last: Measurements = self.physics.measure()
         self.overruns = 0
         self.steps = 0
+        # Held while stepping, so that fault injection from another thread lands between steps.
+        self.lock = threading.Lock()
 
     @property
     def time(self) -> float:
@@ -131,6 +133,10 @@ class FakeRig:
 
     def step(self) -> Measurements:
         """Advance one physics period with everything the devices do in it."""
+        with self.lock:
+            return self._step()
+
+    def _step(self) -> Measurements:
         t = self.physics.state.time
         commands = self.ports['motors'].read()
         if commands:

@@ -1,0 +1,68 @@
+"""Core values to ROS messages: one pure module, so node files stay glue.
+
+Imports message types only (no rclpy), and every function is a plain typed conversion that
+tests call without a ROS context. Units are REP 103's SI throughout.
+"""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+import numpy as np
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from softgrip_ros.model.grasp import FloatArray
+
+
+def header(stamp_ns: int, frame_id: str) -> Header:
+    """Return a header stamped at ``stamp_ns`` (nanoseconds of the ROS clock)."""
+    msg = Header(frame_id=frame_id)
+    msg.stamp.sec, msg.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return msg
+
+
+def pose_stamped(pose: FloatArray, stamp_ns: int, frame_id: str) -> PoseStamped:
+    """Return a displacement screw [d; theta] as a pose (theta read as a rotation vector)."""
+    msg = PoseStamped(header=header(stamp_ns, frame_id))
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pose[:3])
+    x, y, z, w = Rotation.from_rotvec(np.asarray(pose[3:], dtype=float)).as_quat()
+    msg.pose.orientation.x, msg.pose.orientation.y = float(x), float(y)
+    msg.pose.orientation.z, msg.pose.orientation.w = float(z), float(w)
+    return msg
+
+
+def twist_stamped(twist: FloatArray, stamp_ns: int, frame_id: str) -> TwistStamped:
+    """Return [v; omega] (m/s, rad/s) as a twist."""
+    msg = TwistStamped(header=header(stamp_ns, frame_id))
+    msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = (float(v) for v in twist[:3])
+    msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (
+        float(v) for v in twist[3:])
+    return msg
+
+
+def wrench_stamped(force: FloatArray, torque: FloatArray, stamp_ns: int,
+                   frame_id: str) -> WrenchStamped:
+    """Return a force (N) and torque (N*m) as a wrench."""
+    msg = WrenchStamped(header=header(stamp_ns, frame_id))
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
+    msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(v) for v in torque)
+    return msg
+
+
+def joint_state(names: list[str], position: FloatArray, velocity: FloatArray,
+                effort: FloatArray, stamp_ns: int) -> JointState:
+    """Return linear joints (m, m/s, N) as a joint state."""
+    return JointState(header=header(stamp_ns, ''), name=list(names),
+                      position=[float(v) for v in position],
+                      velocity=[float(v) for v in velocity],
+                      effort=[float(v) for v in effort])
+
+
+def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
+                      values: dict[str, object]) -> DiagnosticStatus:
+    """Return one diagnostics entry; ``level`` is DiagnosticStatus.OK, WARN, ERROR or STALE."""
+    return DiagnosticStatus(level=level, name=name, hardware_id=hardware_id,
+                            message=message,
+                            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])

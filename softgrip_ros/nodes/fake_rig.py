@@ -1,0 +1,229 @@
+"""`ros2 run softgrip_ros fake_rig`: the simulated rig behind emulated serial devices.
+
+Parameters, ground-truth topics, fault injection and diagnostics around
+:class:`softgrip_ros.sim.fake_rig.FakeRig`, which runs in real time in its own thread. Ground
+truth goes out under this node's own namespace (``~/truth/...``), never on the drivers' topics.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+import sys
+import threading
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+import numpy as np
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from softgrip_ros import conversions
+from softgrip_ros.devices import protocol
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.model.rig import load_rig
+from softgrip_ros.resources import config_file
+from softgrip_ros.sim.fake_rig import PORT_NAMES, FakeRig
+
+#: Faults that are states, set and cleared by parameter: fault.<name>.
+STATE_FAULTS = ('imu_unplugged', 'load_cells_unplugged', 'motors_unplugged', 'imu_stuck',
+                'load_cells_stuck')
+
+
+class FakeRigNode(Node):
+    """Runs the fake rig and publishes its ground truth; see the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('fake_rig', **kwargs)
+        self._declare_parameters()
+        rig_file = self.get_parameter('rig_file').value or str(config_file('rig.yaml'))
+        run_dir = self.get_parameter('run_dir').value or None
+        self.rig = FakeRig(load_rig(rig_file), run_dir=Path(run_dir) if run_dir else None,
+                           seed=self.get_parameter('seed').value,
+                           load_cell_protocol=self.get_parameter('load_cell_protocol').value)
+        for name, port in self.rig.ports.items():
+            self.get_logger().info(f'{name} port: {port.path}')
+        self._frame_id = self.get_parameter('frame_id').value
+        self._tip_names = [tip.name for tip in self.rig.rig.fingertips]
+        self._pose_pub = self.create_publisher(PoseStamped, '~/truth/pose', 10)
+        self._twist_pub = self.create_publisher(TwistStamped, '~/truth/twist', 10)
+        self._wrench_pubs = [self.create_publisher(WrenchStamped,
+                                                   f'~/truth/contact_wrench/{name}', 10)
+                             for name in self._tip_names]
+        self._external_pub = self.create_publisher(WrenchStamped, '~/truth/external_force', 10)
+        self._motors_pub = self.create_publisher(JointState, '~/truth/motors', 10)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._services = [self._fault_service(port, kind) for port in PORT_NAMES
+                          for kind in ('inject_garbage', 'flip_bit', 'corrupt_crc')]
+        self._services.append(self.create_service(Trigger, '~/imu/i2c_error_burst',
+                                                  self._i2c_error_burst))
+        self._services.append(self.create_service(Trigger, '~/motors/non_finite_ack',
+                                                  self._non_finite_ack))
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        self._apply([self.get_parameter(f'fault.{name}') for name in STATE_FAULTS])
+        # Sim time 0 is this instant of the ROS clock: truth is stamped when it was true.
+        self._epoch_ns = self.get_clock().now().nanoseconds - round(self.rig.time * 1e9)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='fake-rig', daemon=True)
+        self._thread.start()
+        self.create_timer(1.0 / self.get_parameter('truth_rate').value, self._publish_truth)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _declare_parameters(self) -> None:
+        fixed = {'read_only': True}
+        self.declare_parameter('rig_file', '', ParameterDescriptor(
+            description='rig description (empty: the installed config/rig.yaml)', **fixed))
+        self.declare_parameter('run_dir', '', ParameterDescriptor(
+            description='folder of the emulated serial ports (empty: $XDG_RUNTIME_DIR/'
+                        'softgrip_ros, else the temp dir)', **fixed))
+        self.declare_parameter('seed', 0, ParameterDescriptor(
+            description='seed of every noise source; the same seed, the same rig',
+            integer_range=[IntegerRange(from_value=0, to_value=2 ** 31 - 1, step=1)], **fixed))
+        self.declare_parameter('load_cell_protocol', 'binary', ParameterDescriptor(
+            description='what the load-cell port speaks: binary or ascii', **fixed))
+        self.declare_parameter('truth_rate', 100.0, ParameterDescriptor(
+            description='ground-truth publishing rate, Hz', floating_point_range=[
+                FloatingPointRange(from_value=1.0, to_value=500.0, step=0.0)], **fixed))
+        self.declare_parameter('frame_id', 'rig', ParameterDescriptor(
+            description='frame of the ground truth: the cube at rest, z up', **fixed))
+        for name in STATE_FAULTS:
+            self.declare_parameter(f'fault.{name}', False, ParameterDescriptor(
+                description=f'fault injection: {name.replace("_", " ")}'))
+        protocol_name = self.get_parameter('load_cell_protocol').value
+        if protocol_name not in protocol.PROTOCOLS:
+            raise SoftgripError(f'load_cell_protocol must be one of {protocol.PROTOCOLS}, got '
+                                f'{protocol_name!r}')
+
+    # Parameters and services -------------------------------------------------------------------
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name.startswith('fault.') and param.type_ != Parameter.Type.BOOL:
+                return SetParametersResult(successful=False, reason=f'{param.name} is a bool')
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params: list[Parameter]) -> None:
+        for param in params:
+            if not param.name.startswith('fault.'):
+                continue
+            name, on = param.name[len('fault.'):], bool(param.value)
+            with self.rig.lock:
+                if name.endswith('_unplugged'):
+                    port = self.rig.ports[name[:-len('_unplugged')]]
+                    if on:
+                        port.unplug()
+                    else:
+                        port.plug()
+                elif name == 'imu_stuck':
+                    self.rig.chip.stuck = on
+                elif name == 'load_cells_stuck':
+                    self.rig.load_cell_board.stuck = on
+
+    def _fault_service(self, port: str, kind: str):
+        board = {'imu': self.rig.imu_board, 'load_cells': self.rig.load_cell_board,
+                 'motors': self.rig.motor_board}[port]
+        action = {'inject_garbage': lambda: board.inject_garbage(64),
+                  'flip_bit': board.flip_next_frame,
+                  'corrupt_crc': board.corrupt_next_crc}[kind]
+
+        def handle(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            with self.rig.lock:
+                action()
+            response.success, response.message = True, f'{kind} on {port}'
+            return response
+
+        return self.create_service(Trigger, f'~/{port}/{kind}', handle)
+
+    def _i2c_error_burst(self, request: Trigger.Request,
+                         response: Trigger.Response) -> Trigger.Response:
+        with self.rig.lock:
+            self.rig.chip.inject_errors(5)
+        response.success, response.message = True, 'the next 5 I2C transfers fail (errno 121)'
+        return response
+
+    def _non_finite_ack(self, request: Trigger.Request,
+                        response: Trigger.Response) -> Trigger.Response:
+        with self.rig.lock:
+            self.rig.motor_board.send_non_finite_next_ack()
+        response.success, response.message = True, 'the next motor acknowledgement carries NaN'
+        return response
+
+    # Running and publishing ----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            self.rig.run_realtime(self._stop)
+        except Exception as exc:  # noqa: BLE001 - reported, and the node says it stopped
+            self.get_logger().error(f'the fake rig stopped: {exc}')
+
+    def _publish_truth(self) -> None:
+        with self.rig.lock:  # a consistent snapshot: the sim thread mutates the state in place
+            m = self.rig.last
+            rods = (self.rig.physics.state.rod_position.copy(),
+                    self.rig.physics.state.rod_velocity.copy())
+        stamp = self._epoch_ns + round(m.time * 1e9)
+        frame = self._frame_id
+        self._pose_pub.publish(conversions.pose_stamped(m.pose, stamp, frame))
+        self._twist_pub.publish(conversions.twist_stamped(m.twist, stamp, frame))
+        for k, pub in enumerate(self._wrench_pubs):
+            pub.publish(conversions.wrench_stamped(m.contact_forces[k], m.contact_moments[k],
+                                                   stamp, frame))
+        spec = self.rig.rig.external_force
+        push = m.push_load * spec.direction
+        self._external_pub.publish(conversions.wrench_stamped(
+            push, np.cross(spec.point, push), stamp, frame))
+        self._motors_pub.publish(conversions.joint_state(
+            ['grasp_motor', 'push_motor'], rods[0], rods[1], m.motor_force, stamp))
+
+    def _publish_diagnostics(self) -> None:
+        msg = DiagnosticArray(header=conversions.header(self.get_clock().now().nanoseconds, ''))
+        alive = self._thread.is_alive()
+        level = DiagnosticStatus.OK if alive else DiagnosticStatus.ERROR
+        values = {'sim_time_s': f'{self.rig.time:.3f}', 'overruns': self.rig.overruns}
+        for name, port in self.rig.ports.items():
+            values[f'{name}_plugged'] = port.plugged
+            values[f'{name}_dropped_bytes'] = port.dropped_bytes
+        msg.status.append(conversions.diagnostic_status(
+            'softgrip fake_rig', 'fake_rig', level,
+            'running' if alive else 'the simulation thread stopped', values))
+        self._diagnostics_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Stop the simulation thread and unplug the ports, then destroy the node."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.rig.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the fake rig node until interrupted."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = FakeRigNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SoftgripError as exc:
+        # A user's mistake (a bad parameter or rig file): one line, not a traceback.
+        print(f'fake_rig: error: {exc}', file=sys.stderr)
+        raise SystemExit(1) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

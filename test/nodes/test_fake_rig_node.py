@@ -1,0 +1,95 @@
+"""The fake_rig node with real rclpy: truth topics, fault parameters and services, diagnostics."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.nodes.fake_rig import FakeRigNode
+
+
+def wait_for(predicate, timeout=15.0):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+@pytest.fixture
+def ros():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def running(ros, tmp_path):
+    node = FakeRigNode(context=ros, parameter_overrides=[
+        Parameter('run_dir', value=str(tmp_path)), Parameter('seed', value=3)])
+    probe = rclpy.create_node('probe', context=ros)
+    executor = SingleThreadedExecutor(context=ros)
+    executor.add_node(node)
+    executor.add_node(probe)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    yield node, probe, tmp_path
+    executor.shutdown()
+    spinner.join(timeout=5)
+    probe.destroy_node()
+    node.destroy_node()
+
+
+def test_truth_is_published_under_the_nodes_namespace(running):
+    node, probe, run_dir = running
+    poses, motors, diagnostics = [], [], []
+    probe.create_subscription(PoseStamped, '/fake_rig/truth/pose', poses.append, 10)
+    probe.create_subscription(JointState, '/fake_rig/truth/motors', motors.append, 10)
+    probe.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    assert wait_for(lambda: len(poses) > 5 and motors and diagnostics)
+    assert poses[-1].header.frame_id == 'rig'
+    assert poses[-1].pose.orientation.w == pytest.approx(1.0, abs=1e-6)
+    stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in poses]
+    assert stamps == sorted(stamps)
+    assert motors[-1].name == ['grasp_motor', 'push_motor']
+    assert diagnostics[-1].status[0].name == 'softgrip fake_rig'
+    for name in ('imu', 'load_cells', 'motors'):
+        assert (run_dir / name).is_symlink()
+
+
+def test_fault_parameters_unplug_and_replug_a_port(running):
+    node, probe, run_dir = running
+    assert node.set_parameters([Parameter('fault.imu_unplugged', value=True)])[0].successful
+    assert not (run_dir / 'imu').exists()
+    assert node.set_parameters([Parameter('fault.imu_unplugged', value=False)])[0].successful
+    assert (run_dir / 'imu').is_symlink()
+    refused = node.set_parameters([Parameter('fault.imu_stuck', value=3)])[0]
+    assert not refused.successful
+
+
+def test_fault_services_answer(running):
+    node, probe, _ = running
+    client = probe.create_client(Trigger, '/fake_rig/load_cells/inject_garbage')
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(Trigger.Request())
+    assert wait_for(future.done)
+    assert future.result().success
+
+
+def test_a_bad_protocol_parameter_is_a_clear_error(ros, tmp_path):
+    with pytest.raises(SoftgripError, match='load_cell_protocol'):
+        FakeRigNode(context=ros, parameter_overrides=[
+            Parameter('run_dir', value=str(tmp_path)),
+            Parameter('load_cell_protocol', value='morse')])
