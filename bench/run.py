@@ -8,6 +8,7 @@ import sys
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import bench_fake_rig  # noqa: E402
 import bench_model  # noqa: E402
 import bench_protocol  # noqa: E402
 
@@ -17,7 +18,9 @@ def main() -> int:
     results = HERE / 'results'
     status = bench_model.main(['--json', str(results / 'model.json')])
     print()
-    return status or bench_protocol.main(['--json', str(results / 'protocol.json')])
+    status = status or bench_protocol.main(['--json', str(results / 'protocol.json')])
+    print()
+    return status or bench_fake_rig.main(['--json', str(results / 'fake_rig.json')])
 
 
 if __name__ == '__main__':

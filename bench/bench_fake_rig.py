@@ -1,0 +1,98 @@
+"""Benchmark of the fake rig: speed as a multiple of real time, and its cost in real time.
+
+Two figures, as the fake-rig issue asks:
+
+* as fast as possible: simulated seconds per second of wall time, with every device emulated at
+  its default rate (1 kHz IMU, two 80 Hz load cells, motors, heartbeats) and their bytes going
+  through the ptys (target >= 5x);
+* real time: the share of one core the rig takes while paced to the wall clock, per 1 kHz of
+  simulated IMU output (target < 10 %).
+
+Both are ratios to real time measured in the same run; percentiles over repetitions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+from softgrip_ros.model.rig import load_rig
+from softgrip_ros.resources import config_file
+from softgrip_ros.sim.fake_rig import FakeRig
+
+TARGET_SPEED = 5.0
+TARGET_CORE_PER_KHZ = 0.10
+
+
+def afap(rig: FakeRig, seconds: float) -> float:
+    """Return simulated seconds per wall second over a run of ``seconds`` simulated."""
+    start = time.perf_counter()
+    rig.run_for(seconds)
+    return seconds / (time.perf_counter() - start)
+
+
+def realtime_core_share(rig: FakeRig, seconds: float) -> float:
+    """Return the processor time per wall second the rig takes while paced in real time."""
+    stop = threading.Event()
+    thread = threading.Thread(target=rig.run_realtime, args=(stop,))
+    cpu, wall = time.process_time(), time.perf_counter()
+    thread.start()
+    time.sleep(seconds)
+    stop.set()
+    thread.join()
+    return (time.process_time() - cpu) / (time.perf_counter() - wall)
+
+
+def run(repetitions: int, seconds: float) -> dict:
+    """Measure both figures and return their percentiles."""
+    with tempfile.TemporaryDirectory() as run_dir:
+        rig = FakeRig(load_rig(config_file('rig.yaml')), run_dir=Path(run_dir))
+        try:
+            rig.run_for(0.2)  # warm up
+            speeds = [afap(rig, seconds) for _ in range(repetitions)]
+            imu_khz = rig.chip.sample_rate / 1000.0
+            shares = [realtime_core_share(rig, seconds) / imu_khz for _ in range(repetitions)]
+        finally:
+            rig.close()
+    p = np.percentile
+    return {
+        'afap_speed': {'p1': float(p(speeds, 1)), 'p50': float(p(speeds, 50)),
+                       'target': TARGET_SPEED, 'meets_target': bool(p(speeds, 1) >= 5.0)},
+        'realtime_core_per_khz_imu': {
+            'p50': float(p(shares, 50)), 'p99': float(p(shares, 99)),
+            'target': TARGET_CORE_PER_KHZ,
+            'meets_target': bool(p(shares, 99) < TARGET_CORE_PER_KHZ)},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the fake-rig benchmark and print its table; write JSON when asked."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--repetitions', type=int, default=5)
+    parser.add_argument('--seconds', type=float, default=2.0)
+    parser.add_argument('--json', type=Path, help='also write the results here')
+    args = parser.parse_args(argv)
+    r = run(args.repetitions, args.seconds)
+    speed, share = r['afap_speed'], r['realtime_core_per_khz_imu']
+    print('fake rig: every device emulated at its default rate, bytes through the ptys')
+    print(f'as fast as possible: {speed["p50"]:.2f}x real time (p50), {speed["p1"]:.2f}x '
+          f'(slowest); target >= {TARGET_SPEED:.0f}x: '
+          f'{"yes" if speed["meets_target"] else "NO"}')
+    print(f'real time: {100 * share["p50"]:.1f} % of a core per 1 kHz of IMU output (p50), '
+          f'{100 * share["p99"]:.1f} % (p99); target < {100 * TARGET_CORE_PER_KHZ:.0f} %: '
+          f'{"yes" if share["meets_target"] else "NO"}')
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(r, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
