@@ -189,32 +189,39 @@ TABLE3_P2_P3 = {
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Run the paper's section 4.1 trial on the model of the configured rig."""
+    """Run the paper's section 4.1 trial on the fake rig and compare it with the model."""
+    from softgrip_ros.trials.section41 import run_section_41  # the fake rig loads numpy work
+
     rig = load_rig(_rig_path(args))
-    model = rig.grasp_model()
-    stiffness = model.stiffness(rig.grasp_force)
+    print("softgrip demo: the paper's section 4.1 trial on the fake rig "
+          f'({rig.fingertips[0].diameter * 1e3:g} mm fingertips, '
+          f'E = {rig.fingertips[0].geometry.fingertip.youngs_modulus / 1e6:g} MPa, grasp '
+          f'{rig.grasp_force:g} N; F1 along {rig.external_force.direction.tolist()} at '
+          f'{rig.external_force.point.tolist()} m)')
+    print('every reading goes through the emulated serial ports, pyserial and the protocol '
+          'parsers; the motors run open loop until the force controller lands\n')
+    results = run_section_41(rig, seed=args.seed)
     base_angle = _edge_angle_deg(*TABLE3_P2_P3[0])
     rows = []
-    for f1 in range(0, 11):
-        d = stiffness.displacement(rig.external_wrench(float(f1)))
-        measured = abs(_edge_angle_deg(*TABLE3_P2_P3[f1]) - base_angle)
-        rows.append((f1, float(d[0] * 1e3), float(math.degrees(d[4])),
-                     float(math.degrees(d[5])), float(math.degrees(np.linalg.norm(d[3:]))),
-                     measured))
-    state = model.contact_states(rig.grasp_force)[0]
-    print(f"softgrip demo: the paper's section 4.1 trial on the stiffness model "
-          f'(grasp {rig.grasp_force:g} N, {rig.fingertips[0].diameter * 1e3:g} mm fingertips, '
-          f'source {rig.source}, m={rig.m}, n={rig.n}, contact area {state.area * 1e4:.3f} cm^2)')
-    print(f'F1 along {rig.external_force.direction.tolist()} at '
-          f'{rig.external_force.point.tolist()} m (object frame)\n')
-    print(format_table(('F1 N', 'dx mm', 'thy deg', 'thz deg', '|th| deg',
-                        'Table 3 edge deg'), rows))
-    slope_model = rows[-1][4] / 10.0
-    slope_paper = rows[-1][5] / 10.0
-    print(f"\nrotation per newton: model {slope_model:.4f} deg/N, paper's images "
-          f'{slope_paper:.4f} deg/N (edge P2-P3; the paper gives neither camera axis nor the '
-          f'exact F1 geometry, so this compares magnitudes only)')
-    print('the fake rig and the recorded trial replace this model-only demo as they land')
+    for r in results:
+        measured = np.degrees(r.rotation_measured)
+        model = np.degrees(r.rotation_model)
+        paper = abs(_edge_angle_deg(*TABLE3_P2_P3[round(r.f1_commanded)]) - base_angle)
+        rows.append((round(r.f1_commanded), r.f1_measured, r.grasp_measured,
+                     float(measured[1]), float(measured[2]), float(model[1]), float(model[2]),
+                     paper))
+    print(format_table(('F1 N', 'F1 meas N', 'grasp N', 'IMU thy deg', 'IMU thz deg',
+                        'model thy deg', 'model thz deg', 'Table 3 edge deg'), rows))
+    last = results[-1]
+    span = last.f1_measured - results[0].f1_measured
+    imu = math.degrees(np.linalg.norm(last.rotation_measured[1:]
+                                      - results[0].rotation_measured[1:])) / span
+    model = math.degrees(np.linalg.norm(last.rotation_model[1:])) / last.f1_measured
+    paper = rows[-1][-1] / rows[-1][0]
+    print(f'\nrotation per newton of F1: fake rig (IMU) {imu:.4f} deg/N, stiffness model '
+          f"{model:.4f} deg/N, paper's images {paper:.4f} deg/N")
+    print('the paper gives neither its camera axis nor the exact F1 geometry: its column is '
+          'the image-plane turn of edge P2-P3, a magnitude to compare, not a like-for-like axis')
     return 0
 
 
@@ -286,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = commands.add_parser('demo', help="the paper's trial on the fake rig")
     demo.add_argument('--config', help='rig description (default: the installed rig.yaml)')
+    demo.add_argument('--seed', type=_int_at_least(0), default=0,
+                      help="seed of the fake rig's noise (default 0)")
     demo.set_defaults(func=cmd_demo)
     return parser
 

@@ -1,0 +1,1 @@
+"""Trials: the paper's experiments as runnable protocols (pure Python, no rclpy)."""
