@@ -82,6 +82,14 @@ class _Board:
         self._output += frame
         self.frames_sent += 1
 
+    def send_payload(self, kind: int, payload: bytes, t: float) -> None:
+        """Queue a frame from payload bytes as they are (no message checks: the raw path)."""
+        body = protocol.HEADER.pack(protocol.VERSION, kind, self._seq, self.device_time_us(t),
+                                    len(payload)) + payload
+        self._seq = (self._seq + 1) % protocol.SEQ_MODULO
+        self._output += protocol.SYNC + body + protocol.CRC.pack(protocol.crc16(body))
+        self.frames_sent += 1
+
     def send_line(self, text: str) -> None:
         """Queue one ASCII line."""
         self._output += text.encode('ascii') + b'\n'
@@ -221,15 +229,9 @@ class MotorBoard(_Board):
                 applied, self._nan_next = math.nan, False
                 # Bypass pack's checks: the fault is a device that sends garbage values.
                 payload = struct.pack('<BHBf', message.motor, frame.seq, status, applied)
-                self._send_raw(protocol.MotorAck.TYPE, payload, t)
+                self.send_payload(protocol.MotorAck.TYPE, payload, t)
                 continue
             self.send(protocol.MotorAck(message.motor, frame.seq, status, applied), t)
-
-    def _send_raw(self, kind: int, payload: bytes, t: float) -> None:
-        body = protocol.HEADER.pack(protocol.VERSION, kind, self._seq, self.device_time_us(t),
-                                    len(payload)) + payload
-        self._seq = (self._seq + 1) % protocol.SEQ_MODULO
-        self._output += protocol.SYNC + body + protocol.CRC.pack(protocol.crc16(body))
 
     def drives(self, t: float) -> tuple[float, float]:
         """Return both motors' applied drives at ``t``."""
@@ -274,7 +276,6 @@ class ImuBoard(_Board):
                 self.i2c_errors += 1
                 self.send(protocol.ErrorReport(1, self.i2c_errors & 0xFFFF), t)
                 return
-            message = protocol.ImuRaw.unpack(data)
-            if message is not None:
-                self.send(message, t)
+            # The chip's 14 data bytes are IMU_RAW's payload as they are: no decode and encode.
+            self.send_payload(protocol.ImuRaw.TYPE, data, t)
         self.heartbeat(t)

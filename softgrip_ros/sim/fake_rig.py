@@ -1,9 +1,10 @@
 """The whole fake rig: physics, emulated devices and their serial ports, stepped together.
 
 Drivers open the ports in the run directory (``imu``, ``load_cells``, ``motors``) exactly as
-they open hardware. :meth:`FakeRig.step` advances one physics period: motor commands from the
-host reach the motor board, the physics moves with the drives the board applies, and the IMU
-and load-cell boards sample the true state and send frames. :meth:`FakeRig.run_realtime`
+they open hardware. :meth:`FakeRig.step` advances one physics period: the physics moves with
+the drives the motor board applies, and the IMU and load-cell boards sample the true state and
+queue frames; every few steps the ports are served (the host's motor commands read, the frames
+sent), as a USB host polls. :meth:`FakeRig.run_realtime`
 paces that to the wall clock; :meth:`FakeRig.run_for` runs as fast as possible. Deterministic
 for a given seed (the host's timing aside, in real time).
 """
@@ -28,8 +29,11 @@ from softgrip_ros.sim.physics import GRAVITY, Measurements, RigPhysics
 from softgrip_ros.sim.pty import PtyPort, default_run_dir
 
 PORT_NAMES = ('imu', 'load_cells', 'motors')
-#: The real-time loop wakes this often and runs every physics step that has come due.
-WAKE_PERIOD = 0.002
+#: The real-time loop wakes this often and runs every physics step that has come due; the ports
+#: then see bytes in bursts of this length, within the USB latency the clock mapping absorbs.
+WAKE_PERIOD = 0.004
+#: As fast as possible, output goes to the ports every this many steps (one write per burst).
+FLUSH_EVERY = 4
 
 
 @dataclass(frozen=True)
@@ -80,14 +84,13 @@ def device_params(rig: RigDescription, source: str = 'rig.yaml') -> DeviceParams
 class ImuTruth:
     """What an ideal IMU at the mount would read: specific force and rate, sensor axes."""
 
-    specific_force: FloatArray
-    angular_rate: FloatArray
+    specific_force: tuple[float, float, float]
+    angular_rate: tuple[float, float, float]
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    # np.cross costs several microseconds for two 3-vectors; this runs every physics step.
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+def _cross(a: tuple, b: tuple) -> tuple:
+    # Plain floats: np.cross costs several microseconds for two 3-vectors, every step.
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 class FakeRig:
@@ -110,63 +113,86 @@ class FakeRig:
         self._boards = ((self.imu_board, self.ports['imu']),
                         (self.load_cell_board, self.ports['load_cells']),
                         (self.motor_board, self.ports['motors']))
-        self.last: Measurements = self.physics.measure()
+        self._imu_position = tuple(float(v) for v in self.devices.imu_position)
         self.overruns = 0
         self.steps = 0
+        self.flush_automatically = True
         # Held while stepping, so that fault injection from another thread lands between steps.
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
 
     @property
     def time(self) -> float:
         """Return the simulation time (s)."""
         return self.physics.state.time
 
-    def imu_truth(self, m: Measurements) -> ImuTruth:
-        """Return the ideal IMU reading for a physics state: the mount's specific force."""
-        r = self.devices.imu_position
-        omega, alpha = m.twist[3:], m.acceleration[3:]
-        accel = m.acceleration[:3] + _cross(alpha, r) + _cross(omega, _cross(omega, r))
-        force_world = accel + np.array([0.0, 0.0, GRAVITY])  # a - g, with g pointing down
-        theta = m.pose[3:]
+    def imu_truth(self) -> ImuTruth:
+        """Return the ideal IMU reading now: the mount's specific force and rate, sensor axes."""
+        r = self._imu_position
+        state, acceleration = self.physics.state, self.physics.acceleration
+        omega, alpha = tuple(state.twist[3:]), tuple(acceleration[3:])
+        tangential, centripetal = _cross(alpha, r), _cross(omega, _cross(omega, r))
+        # a - g with g pointing down: the support's push that the accelerometer feels.
+        force = (acceleration[0] + tangential[0] + centripetal[0],
+                 acceleration[1] + tangential[1] + centripetal[1],
+                 acceleration[2] + tangential[2] + centripetal[2] + GRAVITY)
+        theta = tuple(state.pose[3:])
         # Into the sensor's axes, which turn with the cube (small angles: R^T v = v - theta x v).
-        return ImuTruth(force_world - _cross(theta, force_world), omega - _cross(theta, omega))
+        tf, tw = _cross(theta, force), _cross(theta, omega)
+        return ImuTruth((force[0] - tf[0], force[1] - tf[1], force[2] - tf[2]),
+                        (omega[0] - tw[0], omega[1] - tw[1], omega[2] - tw[2]))
 
-    def step(self) -> Measurements:
+    def step(self) -> None:
         """Advance one physics period with everything the devices do in it."""
         with self.lock:
-            return self._step()
+            self._step()
 
-    def _step(self) -> Measurements:
-        t = self.physics.state.time
+    @property
+    def last(self) -> Measurements:
+        """Return the true values after the latest step (built on demand, not every step)."""
+        with self.lock:
+            return self.physics.measure(np.array(self.physics.acceleration))
+
+    def _step(self) -> None:
+        physics = self.physics
+        physics.advance(self.motor_board.drives(physics.state.time))
+        t = physics.state.time
+        truth = self.imu_truth()
+        self.imu_board.feed(t, truth.specific_force, truth.angular_rate)
+        self.load_cell_board.feed(t, physics.loads)
+        self.motor_board.tick(t)
+        self.steps += 1
+        if self.steps % FLUSH_EVERY == 0 and self.flush_automatically:
+            self._flush()
+
+    def flush(self) -> None:
+        """Exchange bytes with the ports now: take the host's commands, send what is queued."""
+        with self.lock:
+            self._flush()
+
+    def _flush(self) -> None:
+        # Ports are served once per burst, not once per step: a USB host polls every
+        # millisecond or so, and each system call costs what a step of physics costs.
         commands = self.ports['motors'].read()
         if commands:
-            self.motor_board.receive(commands, t)
-        m = self.physics.step(self.motor_board.drives(t))
-        t = m.time
-        truth = self.imu_truth(m)
-        self.imu_board.feed(t, truth.specific_force, truth.angular_rate)
-        self.load_cell_board.feed(t, (m.grasp_load, m.push_load))
-        self.motor_board.tick(t)
+            self.motor_board.receive(commands, self.physics.state.time)
         for board, port in self._boards:
             data = board.take_output()
             if data:
                 port.write(data)
-        self.last = m
-        self.steps += 1
-        return m
 
     def run_for(self, seconds: float) -> Measurements:
-        """Run as fast as possible for ``seconds`` of simulated time."""
+        """Run as fast as possible for ``seconds`` of simulated time; return the end state."""
         for _ in range(max(1, round(seconds / self.physics.dt))):
-            m = self.step()
-        return m
+            self.step()
+        self.flush()
+        return self.last
 
     def run_realtime(self, stop: threading.Event,
-                     on_step: Callable[[Measurements], None] | None = None) -> None:
+                     on_step: Callable[[], None] | None = None) -> None:
         """Step in time with the wall clock until ``stop`` is set.
 
-        Wakes every WAKE_PERIOD and runs the steps that came due, so the ports see bytes in
-        bursts of about two milliseconds, as a USB host polls. A step more than 0.1 s behind is
+        Wakes every WAKE_PERIOD and runs the steps that came due, then sends their bytes in one
+        burst per port. A step more than 0.1 s behind is
         skipped rather than caught up (counted in ``overruns``): a late fake rig should stall,
         not race.
         """
@@ -178,11 +204,14 @@ class FakeRig:
                 skipped = math.floor((due - self.time) / dt)
                 self.overruns += skipped
                 start += skipped * dt
+            self.flush_automatically = False
             while self.time + dt <= time.monotonic() - start:
-                m = self.step()
+                self.step()
                 if on_step is not None:
-                    on_step(m)
+                    on_step()
+            self.flush()
             stop.wait(WAKE_PERIOD)
+        self.flush_automatically = True
 
     def close(self) -> None:
         """Unplug every port."""

@@ -36,6 +36,7 @@ class Mpu6050Emulator:
         # A part's zero-rate and zero-g offsets: fixed for its life, different per part.
         self.gyro_bias = self._rng.normal(0.0, gyro_bias_dps, 3)
         self.accel_bias = self._rng.normal(0.0, accel_bias_g, 3)
+        self._bias = self.accel_bias.tolist() + self.gyro_bias.tolist()
         self.temperature = temperature
         self.stuck = False
         self._error_burst: list[int] = []
@@ -47,8 +48,12 @@ class Mpu6050Emulator:
         self._regs[reg.PWR_MGMT_1] = reg.PWR_SLEEP  # the chip wakes up asleep
         self._regs[reg.WHO_AM_I] = reg.WHO_AM_I_VALUE
         self._fifo: deque[int] = deque()
-        self._filtered_accel: np.ndarray | None = None
-        self._filtered_gyro: np.ndarray | None = None
+        self._filtered: list[float] | None = None  # accel in g, gyro in deg/s
+        self._alpha_key: tuple | None = None
+        self._alphas = (1.0,) * 6
+        self._chain_key: tuple | None = None
+        self._chain_value: tuple = ()
+        self._config_key: tuple | None = None
         self._next_sample = 0.0
         self._last_feed: float | None = None
         self.samples = 0
@@ -92,6 +97,9 @@ class Mpu6050Emulator:
         self._transaction()
         if register == reg.FIFO_R_W:
             return bytes(self._read(register) for _ in range(length))
+        end = register + length
+        if end <= reg.INT_STATUS or (register > reg.INT_STATUS and end <= reg.FIFO_COUNT_H):
+            return bytes(self._regs[register:end])  # plain registers: one slice
         return bytes(self._read(register + i) for i in range(length))
 
     def close(self) -> None:
@@ -121,41 +129,62 @@ class Mpu6050Emulator:
         """Return the configured sample rate (Hz)."""
         return reg.sample_rate(self._regs[reg.SMPLRT_DIV], self._regs[reg.CONFIG])
 
-    def feed(self, t: float, specific_force: np.ndarray, angular_rate: np.ndarray) -> bool:
+    def feed(self, t: float, specific_force: np.ndarray | tuple,
+             angular_rate: np.ndarray | tuple) -> bool:
         """Advance to time ``t`` (s) with the true inputs (m/s^2 and rad/s, sensor axes).
 
-        Returns whether a new sample was taken.
+        Returns whether a new sample was taken. Plain floats throughout: this runs at the
+        physics rate, where numpy's per-call cost would dominate three-element work.
         """
         dt = 0.0 if self._last_feed is None else t - self._last_feed
         self._last_feed = t
-        setting = reg.dlpf(self._regs[reg.CONFIG])
-        accel_g = np.asarray(specific_force, dtype=float) / reg.STANDARD_GRAVITY
-        gyro_dps = np.degrees(np.asarray(angular_rate, dtype=float))
-        if self._filtered_accel is None or dt <= 0.0:
-            self._filtered_accel, self._filtered_gyro = accel_g.copy(), gyro_dps.copy()
+        config = (self._regs[reg.CONFIG], self._regs[reg.SMPLRT_DIV])
+        if config != self._config_key:
+            self._config_key = config
+            self._setting = reg.dlpf(config[0])
+            self._period = 1.0 / reg.sample_rate(config[1], config[0])
+        setting = self._setting
+        fx, fy, fz = specific_force
+        rx, ry, rz = angular_rate
+        g, deg = 1.0 / reg.STANDARD_GRAVITY, 180.0 / math.pi
+        inputs = [fx * g, fy * g, fz * g, rx * deg, ry * deg, rz * deg]
+        if self._filtered is None or dt <= 0.0:
+            self._filtered = inputs
         else:
-            a_alpha = 1.0 - math.exp(-2.0 * math.pi * setting.accel_bandwidth * dt)
-            g_alpha = 1.0 - math.exp(-2.0 * math.pi * setting.gyro_bandwidth * dt)
-            self._filtered_accel += a_alpha * (accel_g - self._filtered_accel)
-            self._filtered_gyro += g_alpha * (gyro_dps - self._filtered_gyro)
+            if (setting, dt) != self._alpha_key:
+                self._alpha_key = (setting, dt)
+                a = 1.0 - math.exp(-2.0 * math.pi * setting.accel_bandwidth * dt)
+                g = 1.0 - math.exp(-2.0 * math.pi * setting.gyro_bandwidth * dt)
+                self._alphas = (a, a, a, g, g, g)
+            self._filtered = [f + alpha * (x - f) for f, x, alpha
+                              in zip(self._filtered, inputs, self._alphas)]
         if self.asleep or self.stuck or t + 1e-12 < self._next_sample:
             return False
-        rate = self.sample_rate
-        self._next_sample = max(self._next_sample + 1.0 / rate, t)
+        self._next_sample = max(self._next_sample + self._period, t)
         self._take_sample(setting)
         return True
 
+    def _chain(self, setting: reg.DlpfSetting) -> tuple:
+        """Return per-axis (noise sigma, counts per unit), cached per register settings."""
+        key = (setting, self._regs[reg.ACCEL_CONFIG], self._regs[reg.GYRO_CONFIG])
+        if key != self._chain_key:
+            accel_fs = reg.accel_scale((self._regs[reg.ACCEL_CONFIG] >> 3) & 3)
+            gyro_fs = reg.gyro_scale((self._regs[reg.GYRO_CONFIG] >> 3) & 3)
+            accel_sigma = reg.ACCEL_NOISE_G_PER_SQRT_HZ * math.sqrt(setting.accel_bandwidth)
+            gyro_sigma = reg.GYRO_NOISE_DPS_PER_SQRT_HZ * math.sqrt(setting.gyro_bandwidth)
+            self._chain_key = key
+            self._chain_value = ((accel_sigma,) * 3 + (gyro_sigma,) * 3,
+                                 (accel_fs,) * 3 + (gyro_fs,) * 3)
+        return self._chain_value
+
     def _take_sample(self, setting: reg.DlpfSetting) -> None:
-        accel_fs = reg.accel_scale((self._regs[reg.ACCEL_CONFIG] >> 3) & 3)
-        gyro_fs = reg.gyro_scale((self._regs[reg.GYRO_CONFIG] >> 3) & 3)
-        accel_sigma = reg.ACCEL_NOISE_G_PER_SQRT_HZ * math.sqrt(setting.accel_bandwidth)
-        gyro_sigma = reg.GYRO_NOISE_DPS_PER_SQRT_HZ * math.sqrt(setting.gyro_bandwidth)
-        accel = self._filtered_accel + self.accel_bias + self._rng.normal(0, accel_sigma, 3)
-        gyro = self._filtered_gyro + self.gyro_bias + self._rng.normal(0, gyro_sigma, 3)
-        counts = np.concatenate([np.round(accel * accel_fs), [0.0], np.round(gyro * gyro_fs)])
-        counts[3] = reg.temperature_counts(self.temperature)
-        values = np.clip(counts, -32768, 32767).astype(int).tolist()  # saturation
-        data = _DATA.pack(*values)
+        sigmas, scales = self._chain(setting)
+        noise = self._rng.standard_normal(6).tolist()
+        counts = [min(max(round((f + b + sigma * z) * scale), -32768), 32767)  # saturation
+                  for f, b, sigma, z, scale
+                  in zip(self._filtered, self._bias, sigmas, noise, scales)]
+        temperature = min(max(reg.temperature_counts(self.temperature), -32768), 32767)
+        data = _DATA.pack(*counts[:3], temperature, *counts[3:])
         self._regs[reg.ACCEL_XOUT_H:reg.ACCEL_XOUT_H + reg.DATA_LENGTH] = data
         self._regs[reg.INT_STATUS] |= reg.INT_DATA_RDY
         self.samples += 1

@@ -27,7 +27,7 @@ default, far above the contact modes near 50 Hz). Pure numpy; no rclpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 
 import numpy as np
@@ -65,13 +65,17 @@ class PhysicsParams:
 
 @dataclass
 class PhysicsState:
-    """Everything that evolves: cube screw and its rate, and each motor's rod and force."""
+    """Everything that evolves: cube screw and its rate, and each motor's rod and force.
 
-    pose: FloatArray            # [d; theta], m and rad, about the rest pose
-    twist: FloatArray           # [v; omega], m/s and rad/s
-    rod_position: FloatArray    # (2,) m along each motor's axis, 0 = touching at rest
-    rod_velocity: FloatArray    # (2,) m/s
-    motor_force: FloatArray     # (2,) N, after the electrical lag
+    Plain lists of floats, not arrays: the step reads and writes a handful of components, for
+    which numpy's per-call cost would be most of the work. Measurements hand out arrays.
+    """
+
+    pose: list[float] = field(default_factory=lambda: [0.0] * 6)   # [d; theta], m and rad
+    twist: list[float] = field(default_factory=lambda: [0.0] * 6)  # [v; omega], m/s, rad/s
+    rod_position: list[float] = field(default_factory=lambda: [0.0, 0.0])  # m, 0 = touching
+    rod_velocity: list[float] = field(default_factory=lambda: [0.0, 0.0])  # m/s
+    motor_force: list[float] = field(default_factory=lambda: [0.0, 0.0])   # N, after the lag
     time: float = 0.0
 
 
@@ -133,11 +137,13 @@ class _Contact:
         self.centre_normal_row = np.concatenate([self.normal, np.cross(self.centre, self.normal)])
 
 
-class RigPhysics:
-    """The fake rig's plant; step it with the two motor drives (fractions of full force).
+class DiscreteBedPhysics:
+    """The rig with each contact bed summed point by point on a polar grid.
 
-    Both contact beds are evaluated together: their points are stacked (the same grid under
-    each fingertip), so a step costs the same few dozen array operations whatever the grid.
+    The reference that :class:`RigPhysics` is tested against: the same physics, integrated
+    numerically. Both beds are evaluated together (their points stacked), so a step costs a few
+    dozen array operations whatever the grid, about 200 us here: too slow for the fake rig's
+    real-time budget, which the closed-form integral meets.
     """
 
     def __init__(self, rig: RigDescription, params: PhysicsParams) -> None:
@@ -152,6 +158,7 @@ class RigPhysics:
         self.mass = rig.mass
         self.inertia = rig.mass * rig.edge_length ** 2 / 6.0
         self._inverse_mass = np.array([1.0 / self.mass] * 3 + [1.0 / self.inertia] * 3)
+        self._inverse_mass_list = self._inverse_mass.tolist()
         contacts = [_Contact(rig, k, params.contact_offsets[k], params.rings, params.sectors)
                     for k in range(2)]
         per = len(contacts[0].points)
@@ -176,14 +183,16 @@ class RigPhysics:
         axis, point = rig.external_force.direction, rig.external_force.point
         # Motion of the vertex along the probe axis per [d; theta], and the wrench per newton.
         self._probe_row = np.concatenate([axis, np.cross(point, axis)])
+        self._probe_list = self._probe_row.tolist()
         self._motors = (params.grasp_motor, params.push_motor)
         self._lag = np.array([1.0 - math.exp(-self.dt / m.electrical_time_constant)
                               for m in self._motors])
+        self._lag_list = self._lag.tolist()
         self._full_force = np.array([m.max_force for m in self._motors])
         self._friction = np.array([m.viscous_friction for m in self._motors])
         self._rod_mass = np.array([m.moving_mass for m in self._motors])
-        self.state = PhysicsState(np.zeros(6), np.zeros(6), np.zeros(2), np.zeros(2),
-                                  np.zeros(2))
+        self.state = PhysicsState()
+        self.acceleration = [0.0] * 6
         # Where each contact was made (the stick reference of its tangential springs).
         self._stick = np.zeros((2, 6))
         self._touching = np.zeros(2, dtype=bool)
@@ -194,7 +203,7 @@ class RigPhysics:
     def _overlap(self, s: PhysicsState) -> FloatArray:
         """Return each point's overlap (2, M): apex advance less face motion less curvature."""
         apex = np.array([s.rod_position[0], 0.0])
-        return apex[:, None] - self._jn @ s.pose - self._rho_sq_over_r
+        return apex[:, None] - self._jn @ np.asarray(s.pose) - self._rho_sq_over_r
 
     def _shares(self, inside: FloatArray, contact_radius: FloatArray) -> FloatArray:
         """Return each point's share of its contact's tangential stiffness, (2, M).
@@ -214,10 +223,11 @@ class RigPhysics:
         return weight / total[:, None]
 
     def _forces(self, s: PhysicsState) -> tuple:
+        pose, twist = np.asarray(s.pose), np.asarray(s.twist)
         overlap = self._overlap(s)
         inside = overlap > 0.0
         self._update_stick(s, inside)
-        indentation = np.maximum(np.array([s.rod_position[0], 0.0]) - self._centre_rows @ s.pose,
+        indentation = np.maximum(np.array([s.rod_position[0], 0.0]) - self._centre_rows @ pose,
                                  0.0)
         contact_radius = np.sqrt(self._radius * indentation)
         share = self._shares(inside, contact_radius)
@@ -231,27 +241,27 @@ class RigPhysics:
         ct = (2.0 * zeta) * np.sqrt(kt * self.mass)
         k_twist = kt * (share * self._rho_sq).sum(axis=1)
         c_twist = (2.0 * zeta) * np.sqrt(k_twist * self.inertia)
-        closing = np.array([s.rod_velocity[0], 0.0])[:, None] - self._jn @ s.twist
+        closing = np.array([s.rod_velocity[0], 0.0])[:, None] - self._jn @ twist
         pressure = self._k_bed * np.sqrt(np.maximum(overlap, 0.0))
         # A soft contact pushes and never pulls, damping included.
         normal = np.maximum(pressure * self._area + cn[:, None] * share * closing, 0.0)
         count = self._per
-        shear = np.matmul(self._jt, (s.pose - self._stick)[:, :, None]).reshape(2, count, 3)
-        sliding = (self._jt @ s.twist).reshape(2, count, 3)
+        shear = np.matmul(self._jt, (pose - self._stick)[:, :, None]).reshape(2, count, 3)
+        sliding = (self._jt @ twist).reshape(2, count, 3)
         tangential = -(shear * (kt[:, None] * share)[:, :, None]
                        + sliding * (ct[:, None] * share)[:, :, None])
         contact_wrenches = (np.matmul(normal[:, None, :], self._jn)[:, 0, :]
                             + np.matmul(tangential.reshape(2, 1, 3 * count), self._jt)[:, 0, :])
-        contact_wrenches -= (c_twist * (self._twist_rows @ s.twist))[:, None] * self._twist_rows
+        contact_wrenches -= (c_twist * (self._twist_rows @ twist))[:, None] * self._twist_rows
         normal_loads = normal.sum(axis=1)
         wrench = contact_wrenches.sum(axis=0)
         # Motor 2's probe on the vertex: a stiff spring-damper that only pushes.
         push = 0.0
-        penetration = s.rod_position[1] - float(self._probe_row @ s.pose)
+        penetration = s.rod_position[1] - float(self._probe_row @ pose)
         if penetration > 0.0:
             kp = self.params.pusher_stiffness
             cp = 2.0 * zeta * math.sqrt(kp * self.mass)
-            closing_probe = s.rod_velocity[1] - float(self._probe_row @ s.twist)
+            closing_probe = s.rod_velocity[1] - float(self._probe_row @ twist)
             push = max(kp * penetration + cp * closing_probe, 0.0)
             wrench = wrench + push * self._probe_row
         return wrench, contact_wrenches, normal_loads, push, indentation
@@ -265,31 +275,44 @@ class RigPhysics:
         touching = inside.any(axis=1)
         new = touching & ~self._touching
         if new.any():
-            self._stick[new] = s.pose
+            self._stick[new] = np.asarray(s.pose)
         self._touching = touching
 
     # Stepping --------------------------------------------------------------------------------
 
     def step(self, drive: tuple[float, float] | FloatArray) -> Measurements:
         """Advance one physics period with the motor drives in [-1, 1] (clipped; nan is 0)."""
+        self.advance(drive)
+        return self.measure(np.array(self.acceleration))
+
+    @property
+    def loads(self) -> tuple[float, float]:
+        """Return what the two load cells feel now (N): fingertip normal force, probe force."""
+        _, _, normal_loads, push, _ = self._last
+        return float(normal_loads[0]), push
+
+    def advance(self, drive: tuple[float, float] | FloatArray) -> None:
+        """Advance one physics period, like :meth:`step`, without building a Measurements."""
         s = self.state
         dt = self.dt
         wrench, _, normal_loads, push, _ = self._last
-        first, second = (float(v) for v in drive)
-        target = np.array([min(max(v, -1.0), 1.0) if v == v else 0.0 for v in (first, second)])
-        # Electrical lag: the exact first-order response over one period.
-        s.motor_force += self._lag * (target * self._full_force - s.motor_force)
-        # Rods: actuator force against friction and the load they push.
-        loads = np.array([normal_loads[0], push])
-        s.rod_velocity += (s.motor_force - self._friction * s.rod_velocity - loads) \
-            / self._rod_mass * dt
-        s.rod_position += s.rod_velocity * dt
-        acceleration = wrench * self._inverse_mass
-        s.twist += acceleration * dt
-        s.pose += s.twist * dt
+        forces, velocities, positions = s.motor_force, s.rod_velocity, s.rod_position
+        loads = (float(normal_loads[0]), push)
+        for i, motor in enumerate(self._motors):
+            target = float(drive[i])
+            target = min(max(target, -1.0), 1.0) if target == target else 0.0  # nan is 0
+            # Electrical lag: the exact first-order response over one period.
+            forces[i] += self._lag_list[i] * (target * motor.max_force - forces[i])
+            # Rods: actuator force against friction and the load they push.
+            velocities[i] += (forces[i] - motor.viscous_friction * velocities[i]
+                              - loads[i]) / motor.moving_mass * dt
+            positions[i] += velocities[i] * dt
+        acceleration = [w * m for w, m in zip(wrench.tolist(), self._inverse_mass_list)]
+        s.twist[:] = [v + a * dt for v, a in zip(s.twist, acceleration)]
+        s.pose[:] = [p + v * dt for p, v in zip(s.pose, s.twist)]
         s.time += dt
         self._last = self._forces(s)
-        return self.measure(acceleration)
+        self.acceleration = acceleration  # as plain floats, for per-step consumers
 
     def measure(self, acceleration: FloatArray | None = None) -> Measurements:
         """Return the true values at the current state."""
@@ -297,29 +320,188 @@ class RigPhysics:
         wrench, contact_wrenches, normal_loads, push, indentation = self._last
         if acceleration is None:
             acceleration = wrench * self._inverse_mass
-        # _forces makes fresh arrays each step, so only the state's own arrays need copying.
-        return Measurements(s.time, s.pose.copy(), s.twist.copy(), acceleration,
+        return Measurements(s.time, np.array(s.pose), np.array(s.twist), acceleration,
                             contact_wrenches[:, :3], contact_wrenches[:, 3:],
-                            float(normal_loads[0]), float(push), s.motor_force.copy(),
+                            float(normal_loads[0]), float(push), np.array(s.motor_force),
                             indentation)
+
+    def _kinetic(self) -> float:
+        s = self.state
+        cube = (self.mass * sum(x * x for x in s.twist[:3])
+                + self.inertia * sum(x * x for x in s.twist[3:]))
+        rods = sum(m.moving_mass * x * x for m, x in zip(self._motors, s.rod_velocity))
+        return 0.5 * (cube + rods)
 
     def energy(self) -> float:
         """Return kinetic plus elastic energy (J): cube, rods, contact beds and probe."""
         s = self.state
-        kinetic = 0.5 * self.mass * float(s.twist[:3] @ s.twist[:3]) \
-            + 0.5 * self.inertia * float(s.twist[3:] @ s.twist[3:]) \
-            + 0.5 * float(self._rod_mass @ s.rod_velocity ** 2)
+        kinetic = self._kinetic()
+        pose = np.asarray(s.pose)
         overlap = np.maximum(self._overlap(s), 0.0)
         # Integral of k sqrt(h) dh over each point's area.
         elastic = float(((2.0 / 3.0) * self._k_bed * overlap ** 1.5 * self._area).sum())
-        indentation = np.maximum(np.array([s.rod_position[0], 0.0]) - self._centre_rows @ s.pose,
+        indentation = np.maximum(np.array([s.rod_position[0], 0.0]) - self._centre_rows @ pose,
                                  0.0)
         contact_radius = np.sqrt(self._radius * indentation)
         share = self._shares(overlap > 0.0, contact_radius)
         kt = 8.0 * self._g_star * contact_radius
-        shear = np.matmul(self._jt, (s.pose - self._stick)[:, :, None]).reshape(2, -1, 3)
+        shear = np.matmul(self._jt, (pose - self._stick)[:, :, None]).reshape(2, -1, 3)
         elastic += 0.5 * float((kt[:, None] * share * (shear ** 2).sum(axis=2)).sum())
-        penetration = s.rod_position[1] - float(self._probe_row @ s.pose)
+        penetration = s.rod_position[1] - float(self._probe_row @ pose)
+        if penetration > 0.0:
+            elastic += 0.5 * self.params.pusher_stiffness * penetration ** 2
+        return kinetic + elastic
+
+
+def _dot(a: tuple, b: tuple) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: tuple, b: tuple) -> tuple:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+class RigPhysics(DiscreteBedPhysics):
+    """The fake rig's plant; step it with the two motor drives (fractions of full force).
+
+    Each contact bed is integrated in closed form. On a face tilted by the gradient g (the
+    face's normal displacement is u_n0 + g . rho), the bed's overlap
+    ``delta0 - g . rho - rho^2 / R`` completes to ``delta' - |rho - rho_c|^2 / R`` with
+    ``rho_c = -R g / 2`` and ``delta' = delta0 + R |g|^2 / 4``: the same Hertzian patch, moved
+    by rho_c. So the normal force is ``(4/3) E* sqrt(R) delta'^(3/2)`` acting at the moved
+    centre, exactly what the point sum converges to, for a few dozen float operations per
+    contact. Tangentially, Mindlin's ``8 G* a`` acts at the patch with stick, and the patch
+    resists twist with its pressure-weighted second moment ``(2/5) a^2``.
+    """
+
+    def __init__(self, rig: RigDescription, params: PhysicsParams) -> None:
+        self._analytic = []
+        for k in range(min(2, len(rig.fingertips))):
+            tip = rig.fingertips[k]
+            rotation = tip.frame.rotation
+            t1, t2, n = (tuple(float(v) for v in rotation[:, i]) for i in range(3))
+            offset = params.contact_offsets[k] if k < len(params.contact_offsets) else (0, 0)
+            centre = tuple(float(v) for v in
+                           tip.frame.position + offset[0] * rotation[:, 0]
+                           + offset[1] * rotation[:, 1])
+            radius = tip.geometry.radius
+            self._analytic.append((centre, t1, t2, n, radius, tip.geometry.e_star,
+                                   tip.geometry.g_star))
+        self._stick_pose = [(0.0,) * 6, (0.0,) * 6]
+        self._was_touching = [False, False]
+        super().__init__(rig, params)
+
+    def _contact(self, k: int, pose: tuple, twist: tuple, apex: float, apex_rate: float,
+                 zeta: float) -> tuple | None:
+        """Return (wrench on the cube about its centre, normal load, delta') or None.
+
+        Written out component by component: it runs twice per physics step, and generator
+        expressions over three components would double its cost.
+        """
+        (cx, cy, cz), (ax, ay, az), (bx, by, bz), (nx, ny, nz), radius, e_star, g_star = \
+            self._analytic[k]
+        dx, dy, dz, tx, ty, tz = pose
+        vx, vy, vz, wx, wy, wz = twist
+        # Displacement and velocity of the face at the patch: d + theta x c, v + omega x c.
+        ux, uy, uz = dx + ty * cz - tz * cy, dy + tz * cx - tx * cz, dz + tx * cy - ty * cx
+        qx, qy, qz = vx + wy * cz - wz * cy, vy + wz * cx - wx * cz, vz + wx * cy - wy * cx
+        g1 = -(tx * bx + ty * by + tz * bz)
+        g2 = tx * ax + ty * ay + tz * az
+        delta = apex - (nx * ux + ny * uy + nz * uz) + radius * (g1 * g1 + g2 * g2) / 4.0
+        touching = delta > 0.0
+        if touching and not self._was_touching[k]:
+            self._stick_pose[k] = pose  # stick where the contact is made
+        self._was_touching[k] = touching
+        if not touching:
+            return None
+        a = math.sqrt(radius * delta)
+        elastic = (4.0 / 3.0) * e_star * math.sqrt(radius) * delta * math.sqrt(delta)
+        kn, kt = 2.0 * e_star * a, 8.0 * g_star * a
+        mass, inertia = self.mass, self.inertia
+        vel_n = nx * qx + ny * qy + nz * qz
+        normal = max(elastic + 2.0 * zeta * math.sqrt(kn * mass) * (apex_rate - vel_n), 0.0)
+        # The normal force acts at the moved patch centre.
+        rc1, rc2 = -radius * g1 / 2.0, -radius * g2 / 2.0
+        px, py, pz = cx + rc1 * ax + rc2 * bx, cy + rc1 * ay + rc2 * by, cz + rc1 * az + rc2 * bz
+        fx, fy, fz = normal * nx, normal * ny, normal * nz
+        # Tilt damping: the patch's rocking stiffness F R / 2 against the cube's inertia.
+        c_tilt = 2.0 * zeta * math.sqrt(elastic * radius / 2.0 * inertia)
+        omega_n = wx * nx + wy * ny + wz * nz
+        mx = py * fz - pz * fy - c_tilt * (wx - omega_n * nx)
+        my = pz * fx - px * fz - c_tilt * (wy - omega_n * ny)
+        mz = px * fy - py * fx - c_tilt * (wz - omega_n * nz)
+        # Tangential spring and damper at the patch, stuck where the contact was made.
+        sdx, sdy, sdz, stx, sty, stz = self._stick_pose[k]
+        sx = ux - (sdx + sty * cz - stz * cy)
+        sy = uy - (sdy + stz * cx - stx * cz)
+        sz = uz - (sdz + stx * cy - sty * cx)
+        shear_n = nx * sx + ny * sy + nz * sz
+        ct = 2.0 * zeta * math.sqrt(kt * mass)
+        hx = -kt * (sx - shear_n * nx) - ct * (qx - vel_n * nx)
+        hy = -kt * (sy - shear_n * ny) - ct * (qy - vel_n * ny)
+        hz = -kt * (sz - shear_n * nz) - ct * (qz - vel_n * nz)
+        # Twist about the normal: Mindlin's kt times the pressure-weighted (2/5) a^2.
+        k_twist = kt * 0.4 * a * a
+        twist_angle = (tx - stx) * nx + (ty - sty) * ny + (tz - stz) * nz
+        torque = -k_twist * twist_angle - 2.0 * zeta * math.sqrt(k_twist * inertia) * omega_n
+        wrench = (fx + hx, fy + hy, fz + hz,
+                  mx + cy * hz - cz * hy + torque * nx,
+                  my + cz * hx - cx * hz + torque * ny,
+                  mz + cx * hy - cy * hx + torque * nz)
+        return wrench, normal, delta
+
+    def _forces(self, s: PhysicsState) -> tuple:
+        pose, twist = tuple(s.pose), tuple(s.twist)
+        rods, rates = s.rod_position, s.rod_velocity
+        zeta = self.params.damping_ratio
+        wrenches = [(0.0,) * 6, (0.0,) * 6]
+        normal_loads = [0.0, 0.0]
+        indentation = [0.0, 0.0]
+        for k in range(2):
+            result = self._contact(k, pose, twist, rods[0] if k == 0 else 0.0,
+                                   rates[0] if k == 0 else 0.0, zeta)
+            if result is not None:
+                wrenches[k], normal_loads[k], indentation[k] = result
+        wrench = [a + b for a, b in zip(wrenches[0], wrenches[1])]
+        push = 0.0
+        probe = self._probe_list
+        penetration = rods[1] - sum(probe[i] * pose[i] for i in range(6))
+        if penetration > 0.0:
+            kp = self.params.pusher_stiffness
+            closing = rates[1] - sum(probe[i] * twist[i] for i in range(6))
+            push = max(kp * penetration
+                       + 2.0 * zeta * math.sqrt(kp * self.mass) * closing, 0.0)
+            wrench = [w + push * p for w, p in zip(wrench, probe)]
+        return (np.array(wrench), np.array(wrenches), np.array(normal_loads), push,
+                np.array(indentation))
+
+    def energy(self) -> float:
+        """Return kinetic plus elastic energy (J): cube, rods, contacts and probe."""
+        s = self.state
+        kinetic = self._kinetic()
+        pose = tuple(s.pose)
+        elastic = 0.0
+        for k in range(2):
+            centre, t1, t2, n, radius, e_star, g_star = self._analytic[k]
+            apex = float(s.rod_position[0]) if k == 0 else 0.0
+            u = _cross(pose[3:], centre)
+            u = tuple(pose[i] + u[i] for i in range(3))
+            g1, g2 = -_dot(pose[3:], t2), _dot(pose[3:], t1)
+            delta = apex - _dot(n, u) + radius * (g1 * g1 + g2 * g2) / 4.0
+            if delta <= 0.0:
+                continue
+            a = math.sqrt(radius * delta)
+            # Integral of (4/3) E* sqrt(R) delta^(3/2) d(delta).
+            elastic += (8.0 / 15.0) * e_star * math.sqrt(radius) * delta ** 2.5
+            kt = 8.0 * g_star * a
+            stick = self._stick_pose[k]
+            us = _cross(stick[3:], centre)
+            shear = tuple(u[i] - stick[i] - us[i] for i in range(3))
+            shear_n = _dot(shear, n)
+            elastic += 0.5 * kt * (_dot(shear, shear) - shear_n * shear_n)
+            twist_angle = _dot(pose[3:], n) - _dot(stick[3:], n)
+            elastic += 0.5 * kt * 0.4 * a * a * twist_angle ** 2
+        penetration = s.rod_position[1] - sum(p * x for p, x in zip(self._probe_list, pose))
         if penetration > 0.0:
             elastic += 0.5 * self.params.pusher_stiffness * penetration ** 2
         return kinetic + elastic
