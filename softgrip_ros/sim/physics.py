@@ -3,14 +3,16 @@
 Deliberately a higher-fidelity plant than the estimator's stiffness model, so that agreement
 between them means something (docs/FAKE_RIG.md lists the differences):
 
-* Each fingertip contact is a nonlinear bed of points on a polar grid under the fingertip.
-  A point's overlap is ``h = delta - (normal displacement of the face there) - rho^2 / R`` and
-  its pressure ``p = k sqrt(h)`` with ``k = 2 E* / (pi sqrt(R))``: for a flat face this is
+* Each fingertip contact is a nonlinear bed under the fingertip: at distance rho from its
+  apex, the overlap is ``h = delta - (normal displacement of the face there) - rho^2 / R`` and
+  the pressure ``p = k sqrt(h)`` with ``k = 2 E* / (pi sqrt(R))``. For a flat face this is
   exactly Hertz's elliptical pressure, total force ``(4/3) E* sqrt(R) delta^(3/2)`` and contact
-  radius ``sqrt(R delta)``, and a tilted face gets the moment that follows from it. The
-  tangential stiffness (Mindlin's ``8 G* a`` at the current contact radius) is shared among the
-  points in contact with Hertz-pressure weights, and its springs stick where the contact was
-  made. The model instead uses equal springs on m x n circles.
+  radius ``sqrt(R delta)``; a tilted face moves the patch and so gets the moment that follows.
+  :class:`RigPhysics` integrates the bed in closed form, :class:`DiscreteBedPhysics` sums it
+  point by point on a polar grid (the reference the closed form is tested against). The
+  tangential stiffness (Mindlin's ``8 G* a`` at the current contact radius) sticks where the
+  contact was made, and the patch resists twist with its pressure-weighted second moment. The
+  estimator's model instead uses equal linear springs on m x n circles about the preload.
 * Each contact sits a small configured offset away from its face centre (the paper blames such
   offsets for part of its measured-minus-theory gaps).
 * Contacts are viscoelastic (a damping ratio), the grasp preload is real (motor 1 pushes the

@@ -140,3 +140,18 @@ def test_the_fake_rig_needs_two_fingertips(rig, tmp_path):
     single = load_rig(one)
     with pytest.raises(ConfigError, match='contact_offsets|two fingertips'):
         RigPhysics(single, physics_params(single))
+
+
+def test_the_closed_form_contact_matches_the_point_by_point_bed(rig):
+    from softgrip_ros.sim.physics import DiscreteBedPhysics
+
+    params = physics_params(rig)
+    exact, summed = RigPhysics(rig, params), DiscreteBedPhysics(rig, params)
+    for physics in (exact, summed):
+        settle(physics, (0.5, 0.0), 2.0)
+    assert exact.measure().indentation == pytest.approx(summed.measure().indentation, rel=0.02)
+    rotations = []
+    for physics in (exact, summed):
+        rotations.append(settle(physics, (0.5, 0.5), 2.0).pose[3:])
+    # Under 10 N of F1 the two agree on how the cube turns (the grid's resolution aside).
+    assert rotations[0][1:] == pytest.approx(rotations[1][1:], rel=0.1)
