@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from softgrip_ros.errors import ConfigError, UnobservableError
 from softgrip_ros.model import contact
 from softgrip_ros.model.grasp import (
+    DEFAULT_MAX_CONDITION,
     ContactFrame,
     GraspStiffness,
     force_wrench,
@@ -92,10 +93,11 @@ def test_forward_then_inverse_recovers_the_force(grasp, force_dir, at):
     try:
         known = stiffness.infer_force(rotation, at, direction=force_dir)
     except UnobservableError as exc:
-        assert 'does not rotate' in str(exc)
+        # Refused only where the rotation is too weak to carry the force through IMU noise.
+        assert 'does not rotate' in str(exc) or 'barely rotates' in str(exc)
         c = stiffness.compliance
         bound = np.linalg.norm(c[3:, :3]) + np.linalg.norm(c[3:, 3:]) * np.linalg.norm(at)
-        assert np.linalg.norm(rotation) <= 1.01e-9 * 5.0 * bound
+        assert np.linalg.norm(rotation) <= 1.01 * 5.0 * bound / DEFAULT_MAX_CONDITION
     else:
         assert known.force == pytest.approx(force, rel=1e-6, abs=1e-9)
         # The residual is found by Pythagoras: exact to about sqrt(eps) of the rotation.
