@@ -13,14 +13,13 @@ Both are ratios to real time measured in the same run; percentiles over repetiti
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 import sys
 import tempfile
 import threading
 import time
 
+import common
 import numpy as np
 
 from softgrip_ros.model.rig import load_rig
@@ -74,23 +73,20 @@ def run(repetitions: int, seconds: float) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the fake-rig benchmark and print its table; write JSON when asked."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = common.parser(__doc__.splitlines()[0])
     parser.add_argument('--repetitions', type=int, default=5)
     parser.add_argument('--seconds', type=float, default=2.0)
-    parser.add_argument('--json', type=Path, help='also write the results here')
     args = parser.parse_args(argv)
     r = run(args.repetitions, args.seconds)
     speed, share = r['afap_speed'], r['realtime_core_per_khz_imu']
     print('fake rig: every device emulated at its default rate, bytes through the ptys')
     print(f'as fast as possible: {speed["p50"]:.2f}x real time (p50), {speed["p1"]:.2f}x '
           f'(slowest); target >= {TARGET_SPEED:.0f}x: '
-          f'{"yes" if speed["meets_target"] else "NO"}')
+          f'{common.verdict(speed["meets_target"])}')
     print(f'real time: {100 * share["p50"]:.1f} % of a core per 1 kHz of IMU output (p50), '
           f'{100 * share["p99"]:.1f} % (p99); target < {100 * TARGET_CORE_PER_KHZ:.0f} %: '
-          f'{"yes" if share["meets_target"] else "NO"}')
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(r, indent=2))
+          f'{common.verdict(share["meets_target"])}')
+    common.write_json(args.json, r)
     return 0
 
 

@@ -21,15 +21,13 @@ p99).
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable
 import gc
-import json
 import math
-from pathlib import Path
 import sys
 import time
 
+import common
 import numpy as np
 
 from softgrip_ros.model.rig import RigDescription, load_rig
@@ -160,10 +158,9 @@ def run(rounds: int, per_round: int) -> dict[str, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the model benchmark and print its table; write JSON when asked."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = common.parser(__doc__.splitlines()[0])
     parser.add_argument('--rounds', type=int, default=20)
     parser.add_argument('--per-round', type=int, default=1000)
-    parser.add_argument('--json', type=Path, help='also write the results here')
     args = parser.parse_args(argv)
     results = run(args.rounds, args.per_round)
     print('model: ours against plain baselines (same run, interleaved)')
@@ -172,14 +169,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in results.items():
         o = r['ours_us']
         head = (f'{name:<9} {o["p50"]:7.1f} {o["p90"]:7.1f} {o["p99"]:8.1f} '
-                f'{r["target_p99_us"]:8.0f} us {"yes" if r["meets_target"] else "NO":>4}   ')
+                f'{r["target_p99_us"]:8.0f} us {common.verdict(r["meets_target"]):>4}   ')
         for label, b in r['baselines'].items():
             print(f'{head}{label:<12} {b["us"]["p50"]:8.1f} {b["us"]["p99"]:8.1f} '
                   f'{b["speedup_p50"]:8.1f}x {b["speedup_p99"]:6.1f}x')
             head = ' ' * len(head)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2))
+    common.write_json(args.json, results)
     return 0
 
 

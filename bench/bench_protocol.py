@@ -11,13 +11,11 @@ same samples written as lines.
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
 import random
 import sys
 import time
 
+import common
 import numpy as np
 
 from softgrip_ros.devices import protocol
@@ -101,9 +99,8 @@ def run(repetitions: int) -> dict[str, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the parser benchmark and print its table; write JSON when asked."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = common.parser(__doc__.splitlines()[0])
     parser.add_argument('--repetitions', type=int, default=15)
-    parser.add_argument('--json', type=Path, help='also write the results here')
     args = parser.parse_args(argv)
     results = run(args.repetitions)
     print("protocol: parser throughput as a multiple of the rig's load "
@@ -113,10 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in results.items():
         print(f'{name:<7} {r["load_bytes_per_s"]:9.0f} {r["ratio_p1"]:6.1f}x '
               f'{r["ratio_p50"]:6.1f}x {r["ratio_p99"]:6.1f}x {TARGET_RATIO:6.0f}x '
-              f'{"yes" if r["meets_target"] else "NO":>4}')
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2))
+              f'{common.verdict(r["meets_target"]):>4}')
+    common.write_json(args.json, results)
     return 0
 
 

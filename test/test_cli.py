@@ -68,8 +68,9 @@ def test_grasp_table_and_demo_print_units(capsys):
     code, out, _ = run(capsys, 'model', 'grasp', '--force', '-1', '0', '0', '--at', '0.05',
                        '0.05', '0.05')
     assert code == 0 and 'displacement screw' in out and 'rad' in out
-    code, out, _ = run(capsys, 'demo', '--seed', '2')
-    assert code == 0 and 'fake rig (IMU)' in out and 'deg/N' in out and 'Table 3' in out
+    code, out, err = run(capsys, 'demo', '--seed', '2')
+    assert code == 0, err
+    assert 'fake rig (IMU)' in out and 'deg/N' in out and 'Table 3' in out
     assert len([line for line in out.splitlines() if line.strip()[:2].strip().isdigit()]) == 11
 
 

@@ -120,10 +120,12 @@ class SerialPort:
     """A serial port opened by path (udev symlinks such as /dev/serial/by-id/... are followed).
 
     Reads are bounded in size and time: ``read`` waits at most ``timeout`` seconds for the first
-    byte, then returns whatever else has already arrived, up to ``max_bytes``.
+    byte, then returns whatever else has already arrived, up to ``max_bytes``. Writes give up
+    after ``write_timeout`` seconds (a device that stopped reading).
     """
 
     def __init__(self, path: str, baudrate: int = 115200, timeout: float = 0.05,
+                 write_timeout: float = 1.0,
                  serial_factory: Callable[..., Any] = serial.Serial) -> None:
         if not path:
             raise ConfigError('serial port path must not be empty')
@@ -132,9 +134,15 @@ class SerialPort:
         if not (isinstance(timeout, (int, float)) and 0.0 < timeout <= 10.0):
             # pyserial treats None as "wait forever": never allowed here.
             raise ConfigError(f'serial timeout must be in (0, 10] s, got {timeout!r}')
+        if not (isinstance(write_timeout, (int, float)) and 0.0 < write_timeout <= 10.0):
+            raise ConfigError(f'serial write timeout must be in (0, 10] s, got {write_timeout!r}')
         self.path = path
         try:
-            self._port = serial_factory(path, baudrate, timeout=timeout, write_timeout=timeout)
+            # The write timeout is separate and long: pyserial checks it after each os.write,
+            # so a write that is merely descheduled past a short timeout is reported as timed
+            # out although every byte went (seen here under load with a 1 ms timeout).
+            self._port = serial_factory(path, baudrate, timeout=timeout,
+                                        write_timeout=write_timeout)
         except serial.SerialException as exc:
             raise DeviceError(f'opening {path} failed: {exc}', exc.errno) from None
         except OSError as exc:

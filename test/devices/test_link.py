@@ -9,21 +9,13 @@ import pty
 import time
 
 import pytest
+from waiting import wait_for
 
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.protocol import BinaryParser, Heartbeat, LoadCellRaw, encode
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort, SMBusDevice
 from softgrip_ros.errors import ConfigError, DeviceError
-
-
-def wait_for(predicate, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def point(link: Path, target: str) -> None:
@@ -263,3 +255,18 @@ def test_a_failing_frame_handler_stops_the_reader_and_is_kept():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_a_short_read_timeout_does_not_shorten_the_write_timeout():
+    # pyserial checks the write timeout after each os.write, so a 1 ms one fails writes that
+    # were merely descheduled; the two timeouts must be separate.
+    opened = {}
+
+    def factory(path, baudrate, **kwargs):
+        opened.update(kwargs)
+        return object()
+
+    SerialPort('/dev/ttyFAKE', 460800, timeout=0.001, serial_factory=factory)
+    assert opened == {'timeout': 0.001, 'write_timeout': 1.0}
+    with pytest.raises(ConfigError, match='write timeout'):
+        SerialPort('/dev/null', write_timeout=0)

@@ -5,20 +5,12 @@ from __future__ import annotations
 import time
 
 import pytest
+from waiting import wait_for
 
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.sim.pty import PtyPort, default_run_dir
-
-
-def wait_for(predicate, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_every_byte_value_passes_unchanged_both_ways(tmp_path):
