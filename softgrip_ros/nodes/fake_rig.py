@@ -7,6 +7,7 @@ truth goes out under this node's own namespace (``~/truth/...``), never on the d
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 import sys
 import threading
@@ -64,8 +65,9 @@ class FakeRigNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._services = [self._fault_service(port, kind) for port in PORT_NAMES
                           for kind in ('inject_garbage', 'flip_bit', 'corrupt_crc')]
-        self._services.append(self.create_service(Trigger, '~/imu/i2c_error_burst',
-                                                  self._i2c_error_burst))
+        for name, code in (('i2c_nack_burst', errno.EREMOTEIO), ('i2c_eio_burst', errno.EIO)):
+            self._services.append(self.create_service(
+                Trigger, f'~/imu/{name}', self._i2c_burst_handler(code)))
         self._services.append(self.create_service(Trigger, '~/motors/non_finite_ack',
                                                   self._non_finite_ack))
         self.add_on_set_parameters_callback(self._validate)
@@ -144,12 +146,14 @@ class FakeRigNode(Node):
 
         return self.create_service(Trigger, f'~/{port}/{kind}', handle)
 
-    def _i2c_error_burst(self, request: Trigger.Request,
-                         response: Trigger.Response) -> Trigger.Response:
-        with self.rig.lock:
-            self.rig.chip.inject_errors(5)
-        response.success, response.message = True, 'the next 5 I2C transfers fail (errno 121)'
-        return response
+    def _i2c_burst_handler(self, code: int):
+        def handle(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            with self.rig.lock:
+                self.rig.chip.inject_errors(5, code)
+            response.success = True
+            response.message = f'the next 5 I2C transfers fail (errno {code})'
+            return response
+        return handle
 
     def _non_finite_ack(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:

@@ -84,3 +84,16 @@ def test_a_bad_protocol_parameter_is_a_clear_error(ros, tmp_path):
         FakeRigNode(context=ros, parameter_overrides=[
             Parameter('run_dir', value=str(tmp_path)),
             Parameter('load_cell_protocol', value='morse')])
+
+
+@pytest.mark.parametrize('name, code', [('i2c_nack_burst', 121), ('i2c_eio_burst', 5)])
+def test_i2c_error_bursts_reach_the_emulated_chip(running, name, code):
+    node, probe, _ = running
+    client = probe.create_client(Trigger, f'/fake_rig/imu/{name}')
+    assert client.wait_for_service(timeout_sec=10.0)
+    before = node.rig.imu_board.i2c_errors
+    future = client.call_async(Trigger.Request())
+    assert wait_for(future.done)
+    assert f'errno {code}' in future.result().message
+    # The emulated microcontroller meets the five failures on its next reads of the chip.
+    assert wait_for(lambda: node.rig.imu_board.i2c_errors >= before + 5)
