@@ -6,7 +6,8 @@ Two figures, as the fake-rig issue asks:
   its default rate (1 kHz IMU, two 80 Hz load cells, motors, heartbeats) and their bytes going
   through the ptys (target >= 5x);
 * real time: the share of one core the rig takes while paced to the wall clock, per 1 kHz of
-  simulated IMU output (target < 10 %).
+  simulated IMU output (target < 10 %), with a host in another process reading every port and
+  commanding both motors at 500 Hz (bench/fake_rig_host.py), and without one.
 
 Both are ratios to real time measured in the same run; percentiles over repetitions.
 """
@@ -14,6 +15,7 @@ Both are ratios to real time measured in the same run; percentiles over repetiti
 from __future__ import annotations
 
 from pathlib import Path
+import subprocess
 import sys
 import tempfile
 import threading
@@ -37,16 +39,25 @@ def afap(rig: FakeRig, seconds: float) -> float:
     return seconds / (time.perf_counter() - start)
 
 
-def realtime_core_share(rig: FakeRig, seconds: float) -> float:
+def realtime_core_share(rig: FakeRig, seconds: float, host: bool) -> float:
     """Return the processor time per wall second the rig takes while paced in real time."""
     stop = threading.Event()
     thread = threading.Thread(target=rig.run_realtime, args=(stop,))
-    cpu, wall = time.process_time(), time.perf_counter()
     thread.start()
+    process = None
+    if host:
+        process = subprocess.Popen(
+            [sys.executable, str(Path(__file__).with_name('fake_rig_host.py')),
+             str(rig.run_dir), str(seconds + 1.0)], stdout=subprocess.DEVNULL)
+        time.sleep(0.5)  # let the host open its ports before the measurement starts
+    cpu, wall = time.process_time(), time.perf_counter()
     time.sleep(seconds)
+    share = (time.process_time() - cpu) / (time.perf_counter() - wall)
     stop.set()
     thread.join()
-    return (time.process_time() - cpu) / (time.perf_counter() - wall)
+    if process is not None:
+        process.wait(timeout=30)
+    return share
 
 
 def run(repetitions: int, seconds: float) -> dict:
@@ -57,7 +68,10 @@ def run(repetitions: int, seconds: float) -> dict:
             rig.run_for(0.2)  # warm up
             speeds = [afap(rig, seconds) for _ in range(repetitions)]
             imu_khz = rig.chip.sample_rate / 1000.0
-            shares = [realtime_core_share(rig, seconds) / imu_khz for _ in range(repetitions)]
+            shares = [realtime_core_share(rig, seconds, host=True) / imu_khz
+                      for _ in range(repetitions)]
+            alone = [realtime_core_share(rig, seconds, host=False) / imu_khz
+                     for _ in range(repetitions)]
         finally:
             rig.close()
     p = np.percentile
@@ -66,6 +80,7 @@ def run(repetitions: int, seconds: float) -> dict:
                        'target': TARGET_SPEED, 'meets_target': bool(p(speeds, 1) >= 5.0)},
         'realtime_core_per_khz_imu': {
             'p50': float(p(shares, 50)), 'p99': float(p(shares, 99)),
+            'without_host_p50': float(p(alone, 50)),
             'target': TARGET_CORE_PER_KHZ,
             'meets_target': bool(p(shares, 99) < TARGET_CORE_PER_KHZ)},
     }
@@ -83,9 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f'as fast as possible: {speed["p50"]:.2f}x real time (p50), {speed["p1"]:.2f}x '
           f'(slowest); target >= {TARGET_SPEED:.0f}x: '
           f'{common.verdict(speed["meets_target"])}')
-    print(f'real time: {100 * share["p50"]:.1f} % of a core per 1 kHz of IMU output (p50), '
-          f'{100 * share["p99"]:.1f} % (p99); target < {100 * TARGET_CORE_PER_KHZ:.0f} %: '
-          f'{common.verdict(share["meets_target"])}')
+    print(f'real time, host attached: {100 * share["p50"]:.1f} % of a core per 1 kHz of IMU '
+          f'output (p50), {100 * share["p99"]:.1f} % (p99); target < '
+          f'{100 * TARGET_CORE_PER_KHZ:.0f} %: {common.verdict(share["meets_target"])}')
+    print(f'real time, no host: {100 * share["without_host_p50"]:.1f} % (p50)')
     common.write_json(args.json, r)
     return 0
 

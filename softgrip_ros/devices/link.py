@@ -158,16 +158,17 @@ class DeviceLink(Generic[T]):
 
     def write(self, data: bytes) -> bool:
         """Send bytes if connected; return False (and schedule a reopen) when that fails."""
-        with self._lock:
-            transport = self._transport
-            if transport is None:
-                return False
-            try:
-                transport.write(data)  # type: ignore[attr-defined]
-                return True
-            except DeviceError as exc:
-                self.fail(exc)
-                return False
+        # Not under the lock: a write may take up to its timeout, and a reader or a shutdown's
+        # zero command must not wait behind it.
+        transport = self._transport
+        if transport is None:
+            return False
+        try:
+            transport.write(data)  # type: ignore[attr-defined]
+            return True
+        except DeviceError as exc:
+            self.fail(exc)
+            return False
 
     def close(self) -> None:
         """Close the transport for good (no reopen until ensure_open is called again)."""

@@ -40,6 +40,8 @@ MAX_PAYLOAD = 64
 MAX_FRAME = OVERHEAD + MAX_PAYLOAD
 CRC_INIT = 0xFFFF
 SEQ_MODULO = 1 << 16
+#: A sequence number at most this far behind the last is a replay; further back, a restart.
+REPLAY_WINDOW = 256
 TIME_MODULO = 1 << 32
 
 
@@ -86,6 +88,10 @@ class LoadCellRaw(NamedTuple):
 
     def pack(self) -> bytes:
         """Return the payload bytes: channel count, then an int32 per channel."""
+        if not 1 <= len(self.counts) <= self.MAX_CHANNELS or not all(
+                self.MIN_COUNT <= c <= self.MAX_COUNT for c in self.counts):
+            raise ConfigError(f'a load-cell frame carries 1..8 counts of 24 bits, got '
+                              f'{self.counts!r}')
         return struct.pack(f'<B{len(self.counts)}i', len(self.counts), *self.counts)
 
     @classmethod
@@ -147,6 +153,8 @@ class MotorAck(NamedTuple):
 
     def pack(self) -> bytes:
         """Return the payload bytes."""
+        if self.status > self.STATUS_LIMITED or not math.isfinite(self.applied):
+            raise ConfigError(f'not a valid acknowledgement: {self!r}')
         return self._LAYOUT.pack(self.motor, self.acked, self.status, self.applied)
 
     @classmethod
@@ -175,6 +183,8 @@ class Heartbeat(NamedTuple):
 
     def pack(self) -> bytes:
         """Return the payload bytes."""
+        if self.state > self.STATE_FAULT:
+            raise ConfigError(f'heartbeat state must be 0..2, got {self.state!r}')
         return self._LAYOUT.pack(self.state, self.firmware_version, self.device_dropped)
 
     @classmethod
@@ -225,7 +235,12 @@ class Frame(NamedTuple):
 
 def encode(message: Message, seq: int, device_time_us: int) -> bytes:
     """Return the binary frame of a message."""
-    payload = message.pack()
+    try:
+        payload = message.pack()
+    except struct.error as exc:
+        # A field out of its wire range (a motor id of 256, say): the caller's mistake.
+        raise ConfigError(f'{type(message).__name__} does not fit the wire format: {exc}') \
+            from None
     if len(payload) > MAX_PAYLOAD:
         raise ConfigError(f'payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}')
     body = HEADER.pack(VERSION, message.TYPE, seq % SEQ_MODULO, device_time_us % TIME_MODULO,
@@ -248,6 +263,7 @@ class ParserStats:
     sequence_gaps: int = 0
     lost_frames: int = 0
     oversize: int = 0
+    restarts: int = 0
 
     @property
     def dropped(self) -> int:
@@ -284,10 +300,16 @@ class _SequenceTracker:
             self.last = seq
             return True
         step = (seq - self.last) % SEQ_MODULO
-        if step == 0 or step >= SEQ_MODULO // 2:
-            # The same frame again, or one from behind: a replay, never a new value.
+        if step == 0 or step >= SEQ_MODULO - REPLAY_WINDOW:
+            # The same frame again, or one from just behind: a replay, never a new value.
             self._stats.duplicates += 1
             return False
+        if step >= SEQ_MODULO // 2:
+            # Far behind: the sender restarted (a rebooted board, a restarted driver) without
+            # the link dropping. Start the count again from here rather than drop its frames.
+            self._stats.restarts += 1
+            self.last = seq
+            return True
         if step > 1:
             # Frames were lost on the way; this one is intact and is kept.
             self._stats.sequence_gaps += 1

@@ -76,6 +76,7 @@ class FakeRigNode(Node):
         # Sim time 0 is this instant of the ROS clock: truth is stamped when it was true.
         self._epoch_ns = self.get_clock().now().nanoseconds - round(self.rig.time * 1e9)
         self._stop = threading.Event()
+        self.sim_error: Exception | None = None
         self._thread = threading.Thread(target=self._run, name='fake-rig', daemon=True)
         self._thread.start()
         self.create_timer(1.0 / self.get_parameter('truth_rate').value, self._publish_truth)
@@ -168,6 +169,7 @@ class FakeRigNode(Node):
         try:
             self.rig.run_realtime(self._stop)
         except Exception as exc:  # noqa: BLE001 - reported, and the node says it stopped
+            self.sim_error = exc
             self.get_logger().error(f'the fake rig stopped: {exc}')
 
     def _publish_truth(self) -> None:
@@ -175,7 +177,9 @@ class FakeRigNode(Node):
             m = self.rig.last
             rods = (self.rig.physics.state.rod_position.copy(),
                     self.rig.physics.state.rod_velocity.copy())
-        stamp = self._epoch_ns + round(m.time * 1e9)
+        # Steps skipped after a stall moved the rig's clock behind the wall clock; truth keeps
+        # to the wall clock, as the drivers' stamps of the same instants do.
+        stamp = self._epoch_ns + round((m.time + self.rig.skipped_seconds) * 1e9)
         frame = self._frame_id
         self._pose_pub.publish(conversions.pose_stamped(m.pose, stamp, frame))
         self._twist_pub.publish(conversions.twist_stamped(m.twist, stamp, frame))

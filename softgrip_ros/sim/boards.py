@@ -174,13 +174,19 @@ class MotorDriverEmulator:
         if not 0.0 < timeout_s <= 5.0:
             raise ConfigError(f'command timeout must be in (0, 5] s, got {timeout_s!r}')
         self.timeout_s = timeout_s
+        self._timeout = timeout_s
         self._drive = 0.0
         self._last_command: float | None = None
         self.timeouts = 0
 
     def command(self, message: protocol.MotorCommand, t: float) -> int:
-        """Take a command at ``t``; return the acknowledgement's status."""
+        """Take a command at ``t``; return the acknowledgement's status.
+
+        The command's own timeout applies when it is shorter than the driver's.
+        """
         self._last_command = t
+        self._timeout = min(self.timeout_s, message.timeout_ms / 1000.0) \
+            if message.timeout_ms > 0 else self.timeout_s
         drive = message.drive if message.armed else 0.0
         if not (math.isfinite(drive) and -1.0 <= drive <= 1.0):
             self._drive = 0.0
@@ -192,7 +198,7 @@ class MotorDriverEmulator:
         """Return the drive applied at ``t``."""
         if self._last_command is None:
             return 0.0
-        if t - self._last_command > self.timeout_s:
+        if t - self._last_command > self._timeout:
             if self._drive != 0.0:
                 self.timeouts += 1
             self._drive = 0.0
@@ -268,7 +274,14 @@ class ImuBoard(_Board):
     def feed(self, t: float, specific_force: np.ndarray, angular_rate: np.ndarray) -> None:
         """Advance the chip; forward a sample when it has a new one."""
         if not self._configured:
-            self.configure()
+            try:
+                self.configure()
+            except DeviceError:
+                # The bus failed while the firmware set the chip up: report it, try again on
+                # the next tick, as firmware that survives motor noise on its wires must.
+                self.i2c_errors += 1
+                self.send(protocol.ErrorReport(1, self.i2c_errors & 0xFFFF), t)
+                return
         if self.chip.feed(t, specific_force, angular_rate):
             try:
                 data = self.chip.read_block(reg.ACCEL_XOUT_H, reg.DATA_LENGTH)

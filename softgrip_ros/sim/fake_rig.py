@@ -26,7 +26,7 @@ from softgrip_ros.sim.boards import Hx711Channel, ImuBoard, LoadCellBoard, Motor
 from softgrip_ros.sim.mpu6050 import Mpu6050Emulator
 from softgrip_ros.sim.params import MOTOR_KEYS, physics_params
 from softgrip_ros.sim.physics import GRAVITY, Measurements, RigPhysics
-from softgrip_ros.sim.pty import PtyPort, default_run_dir
+from softgrip_ros.sim.pty import PtyPort, RunDirLock, default_run_dir
 
 PORT_NAMES = ('imu', 'load_cells', 'motors')
 #: The real-time loop wakes this often and runs every physics step that has come due; the ports
@@ -109,6 +109,7 @@ class FakeRig:
         self.motor_board = MotorBoard(self.devices.motor_timeouts, seed=seed + 3,
                                       boot_offset_us=42)
         self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir()
+        self._run_dir_lock = RunDirLock(self.run_dir)
         self.ports = {name: PtyPort(self.run_dir, name) for name in PORT_NAMES}
         self._boards = ((self.imu_board, self.ports['imu']),
                         (self.load_cell_board, self.ports['load_cells']),
@@ -117,6 +118,8 @@ class FakeRig:
         self.overruns = 0
         self.steps = 0
         self.flush_automatically = True
+        # Wall time the real-time loop gave up on (simulation time lags the clock by this).
+        self.skipped_seconds = 0.0
         # Held while stepping, so that fault injection from another thread lands between steps.
         self.lock = threading.RLock()
 
@@ -203,6 +206,7 @@ class FakeRig:
             if due - self.time > 0.1:
                 skipped = math.floor((due - self.time) / dt)
                 self.overruns += skipped
+                self.skipped_seconds += skipped * dt
                 start += skipped * dt
             self.flush_automatically = False
             while self.time + dt <= time.monotonic() - start:
@@ -214,6 +218,7 @@ class FakeRig:
         self.flush_automatically = True
 
     def close(self) -> None:
-        """Unplug every port."""
+        """Unplug every port and release the run directory."""
         for port in self.ports.values():
             port.close()
+        self._run_dir_lock.release()

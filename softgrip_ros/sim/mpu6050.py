@@ -158,9 +158,13 @@ class Mpu6050Emulator:
                 self._alphas = (a, a, a, g, g, g)
             self._filtered = [f + alpha * (x - f) for f, x, alpha
                               in zip(self._filtered, inputs, self._alphas)]
-        if self.asleep or self.stuck or t + 1e-12 < self._next_sample:
+        if self.asleep or t + 1e-12 < self._next_sample:
             return False
         self._next_sample = max(self._next_sample + self._period, t)
+        if self.stuck:
+            # A stuck sensor keeps signalling new samples, with the same values every time.
+            self._regs[reg.INT_STATUS] |= reg.INT_DATA_RDY
+            return True
         self._take_sample(setting)
         return True
 

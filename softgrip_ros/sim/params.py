@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+import math
 from typing import Any
 
 from softgrip_ros.model.rig import RigDescription, YamlReader
@@ -11,7 +12,7 @@ from softgrip_ros.sim.physics import MotorParams, PhysicsParams
 MOTOR_KEYS = {'max_force', 'command_timeout', 'moving_mass', 'viscous_friction',
               'electrical_time_constant'}
 FAKE_RIG_KEYS = {'physics_rate', 'contact_offsets', 'contact_damping_ratio', 'contact_rings',
-                 'contact_sectors', 'pusher_stiffness', 'seed'}
+                 'contact_sectors', 'pusher_stiffness'}
 
 
 def _motor(r: YamlReader, motors: Mapping[str, Any], name: str) -> MotorParams:
@@ -41,12 +42,13 @@ def physics_params(rig: RigDescription, source: str = 'rig.yaml') -> PhysicsPara
         offsets.append(tuple(r.number(values, axis, f'fake_rig.contact_offsets[{i}]',
                                       positive=False) for axis in ('x', 'y')))
     damping = r.number(sim, 'contact_damping_ratio', 'fake_rig', positive=False, default=0.15)
-    if not 0.0 <= damping <= 2.0:
-        raise r.fail('fake_rig.contact_damping_ratio', f'must be in [0, 2], got {damping}')
+    if not 0.0 <= damping <= 1.0:
+        raise r.fail('fake_rig.contact_damping_ratio', f'must be in [0, 1], got {damping}')
     rate = r.number(sim, 'physics_rate', 'fake_rig', default=1000.0)
-    if not 200.0 <= rate <= 20000.0:
-        raise r.fail('fake_rig.physics_rate', f'must be in [200, 20000] Hz, got {rate}')
-    return PhysicsParams(
+    if not 1000.0 <= rate <= 20000.0:
+        # At least 1 kHz: the IMU's output rate, and what keeps the contact modes resolved.
+        raise r.fail('fake_rig.physics_rate', f'must be in [1000, 20000] Hz, got {rate}')
+    params = PhysicsParams(
         grasp_motor=_motor(r, motors, 'grasp'),
         push_motor=_motor(r, motors, 'push'),
         contact_offsets=tuple(offsets),
@@ -57,3 +59,26 @@ def physics_params(rig: RigDescription, source: str = 'rig.yaml') -> PhysicsPara
         pusher_stiffness=r.number(sim, 'pusher_stiffness', 'fake_rig', default=2.0e4),
         rate_hz=rate,
     )
+    _check_stability(r, rig, params)
+    return params
+
+
+def _check_stability(r: YamlReader, rig: RigDescription, params: PhysicsParams) -> None:
+    """Refuse springs too stiff for the time step: semi-implicit Euler needs omega dt < 2.
+
+    The stiffest contact is the grasp at the motor's full force, against the lighter of the
+    bodies it joins; half the stability limit leaves room for damping.
+    """
+    dt = 1.0 / params.rate_hz
+    lightest = min(rig.mass, params.grasp_motor.moving_mass)
+    for tip in rig.fingertips:
+        kn = tip.geometry.at_force(params.grasp_motor.max_force).normal_stiffness
+        if math.sqrt(kn / lightest) * dt > 1.0:
+            raise r.fail('fake_rig.physics_rate',
+                         f'{params.rate_hz:g} Hz is too slow for fingertip {tip.name!r} '
+                         f'(normal stiffness {kn:.3g} N/m at full grasp force); raise it')
+    probe_mass = min(rig.mass, params.push_motor.moving_mass)
+    if math.sqrt(params.pusher_stiffness / probe_mass) * dt > 1.0:
+        raise r.fail('fake_rig.pusher_stiffness',
+                     f'{params.pusher_stiffness:g} N/m is too stiff for {params.rate_hz:g} Hz '
+                     'against the lighter of cube and rod; lower it or raise physics_rate')

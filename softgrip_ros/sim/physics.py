@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from softgrip_ros.errors import ConfigError
+from softgrip_ros.errors import ConfigError, SoftgripError
 from softgrip_ros.model.grasp import FloatArray
 from softgrip_ros.model.rig import RigDescription
 
@@ -313,6 +313,9 @@ class DiscreteBedPhysics:
         s.twist[:] = [v + a * dt for v, a in zip(s.twist, acceleration)]
         s.pose[:] = [p + v * dt for p, v in zip(s.pose, s.twist)]
         s.time += dt
+        if not math.isfinite(sum(s.pose) + sum(s.twist) + sum(positions)):
+            raise SoftgripError(f"the simulation diverged at t = {s.time:.3f} s: the rig file's "
+                                'stiffnesses, damping or rate do not fit together')
         self._last = self._forces(s)
         self.acceleration = acceleration  # as plain floats, for per-step consumers
 
@@ -391,6 +394,11 @@ class RigPhysics(DiscreteBedPhysics):
                                    tip.geometry.g_star))
         self._stick_pose = [(0.0,) * 6, (0.0,) * 6]
         self._was_touching = [False, False]
+
+        def reduced(a: float, b: float) -> float:
+            return a * b / (a + b)
+        self._normal_mass = (reduced(rig.mass, params.grasp_motor.moving_mass), rig.mass)
+        self._probe_mass = reduced(rig.mass, params.push_motor.moving_mass)
         super().__init__(rig, params)
 
     def _contact(self, k: int, pose: tuple, twist: tuple, apex: float, apex_rate: float,
@@ -420,8 +428,12 @@ class RigPhysics(DiscreteBedPhysics):
         elastic = (4.0 / 3.0) * e_star * math.sqrt(radius) * delta * math.sqrt(delta)
         kn, kt = 2.0 * e_star * a, 8.0 * g_star * a
         mass, inertia = self.mass, self.inertia
+        # The normal damper acts between the cube and whatever carries the fingertip: size it
+        # with their reduced mass, or it overdrives the lighter body (motor 1's rod).
+        normal_mass = self._normal_mass[k]
         vel_n = nx * qx + ny * qy + nz * qz
-        normal = max(elastic + 2.0 * zeta * math.sqrt(kn * mass) * (apex_rate - vel_n), 0.0)
+        normal = max(elastic + 2.0 * zeta * math.sqrt(kn * normal_mass) * (apex_rate - vel_n),
+                     0.0)
         # The normal force acts at the moved patch centre.
         rc1, rc2 = -radius * g1 / 2.0, -radius * g2 / 2.0
         px, py, pz = cx + rc1 * ax + rc2 * bx, cy + rc1 * ay + rc2 * by, cz + rc1 * az + rc2 * bz
@@ -472,7 +484,7 @@ class RigPhysics(DiscreteBedPhysics):
             kp = self.params.pusher_stiffness
             closing = rates[1] - sum(probe[i] * twist[i] for i in range(6))
             push = max(kp * penetration
-                       + 2.0 * zeta * math.sqrt(kp * self.mass) * closing, 0.0)
+                       + 2.0 * zeta * math.sqrt(kp * self._probe_mass) * closing, 0.0)
             wrench = [w + push * p for w, p in zip(wrench, probe)]
         return (np.array(wrench), np.array(wrenches), np.array(normal_loads), push,
                 np.array(indentation))

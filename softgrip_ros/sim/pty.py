@@ -9,12 +9,35 @@ it, as udev does.
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 from pathlib import Path
 import tempfile
 import tty
 
 from softgrip_ros.errors import ConfigError
+
+#: Bytes a port holds for a host that is not reading before it drops new bursts (4 s of IMU).
+MAX_PENDING = 1 << 17
+
+
+class RunDirLock:
+    """Holds a run directory for one fake rig: a second rig there would steal its ports."""
+
+    def __init__(self, run_dir: Path) -> None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self._handle = open(run_dir / '.lock', 'w')  # noqa: SIM115 - held for the rig's life
+        try:
+            fcntl.flock(self._handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._handle.close()
+            raise ConfigError(f'run directory {run_dir} is in use by another fake rig; give '
+                              'this one its own (run_dir)') from None
+
+    def release(self) -> None:
+        """Let the directory go."""
+        if not self._handle.closed:
+            self._handle.close()
 
 
 def default_run_dir() -> Path:
@@ -35,6 +58,8 @@ class PtyPort:
         self.path = run_dir / name
         self._master: int | None = None
         self._slave: int | None = None
+        self._target = ''
+        self._pending = bytearray()
         self.dropped_bytes = 0
         self.plug()
 
@@ -52,10 +77,12 @@ class PtyPort:
         tty.setraw(slave)
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
+        self._target = os.ttyname(slave)
+        self._pending.clear()
         link = self.path.with_name(self.path.name + '.new')
         if link.is_symlink() or link.exists():
             link.unlink()
-        os.symlink(os.ttyname(slave), link)
+        os.symlink(self._target, link)
         os.replace(link, self.path)
 
     def unplug(self) -> None:
@@ -68,23 +95,35 @@ class PtyPort:
             except OSError:
                 pass  # already closed: the point is that it is gone
         self._master = self._slave = None
-        if self.path.is_symlink():
+        # Only our own link: another rig may have been given this path since.
+        if self.path.is_symlink() and os.readlink(self.path) == self._target:
             self.path.unlink()
 
     def write(self, data: bytes) -> int:
-        """Send bytes to the host; bytes that do not fit (no reader) are dropped and counted."""
-        if self._master is None or not data:
+        """Send bytes to the host; return how many of ``data`` were accepted.
+
+        Callers pass whole frames (a burst of them). A write the pty takes only in part keeps
+        its remainder queued ahead of later data, so no frame is ever cut; while that queue is
+        over MAX_PENDING (a host that stopped reading), new bursts are dropped whole and
+        counted, so no queue grows without bound.
+        """
+        if self._master is None:
             return 0
-        try:
-            written = os.write(self._master, data)
-        except BlockingIOError:
-            written = 0
-        except OSError as exc:
-            if exc.errno not in (errno.EIO, errno.EAGAIN):
-                raise
-            written = 0
-        self.dropped_bytes += len(data) - written
-        return written
+        if self._pending and len(self._pending) + len(data) > MAX_PENDING:
+            self.dropped_bytes += len(data)
+            data = b''
+        self._pending += data
+        if self._pending:
+            try:
+                written = os.write(self._master, self._pending)
+            except BlockingIOError:
+                written = 0
+            except OSError as exc:
+                if exc.errno not in (errno.EIO, errno.EAGAIN):
+                    raise
+                written = 0
+            del self._pending[:written]
+        return len(data)
 
     def read(self, max_bytes: int = 4096) -> bytes:
         """Return what the host sent, without waiting."""

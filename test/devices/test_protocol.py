@@ -248,3 +248,21 @@ def test_ascii_fields_are_strictly_decimal(line):
     parser = p.AsciiParser('load_cell', channels=2)
     assert parser.feed(line) == []
     assert parser.stats.bad_value == 1
+
+
+def test_a_sender_that_restarts_its_count_is_followed_not_silenced():
+    hb = p.Heartbeat(1, 1, 0)
+    parser = p.BinaryParser()
+    stream = b''.join(p.encode(hb, s, 0) for s in (1000, 1001, 991, 0, 1, 2))
+    assert [f.seq for f in parser.feed(stream)] == [1000, 1001, 0, 1, 2]
+    assert parser.stats.duplicates == 1 and parser.stats.restarts == 1
+
+
+@pytest.mark.parametrize('message', [
+    p.LoadCellRaw(tuple(range(9))), p.LoadCellRaw((1 << 23,)), p.Heartbeat(7, 0, 0),
+    p.MotorAck(0, 0, 9, 0.0), p.MotorAck(0, 0, 0, math.nan), p.MotorCommand(256, True, 0.1, 5),
+    p.MotorCommand(0, True, 0.1, 70000),
+])
+def test_encode_refuses_what_the_parser_would_drop(message):
+    with pytest.raises(ConfigError):
+        p.encode(message, 0, 0)

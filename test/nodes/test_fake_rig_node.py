@@ -96,4 +96,6 @@ def test_i2c_error_bursts_reach_the_emulated_chip(running, name, code):
     assert wait_for(future.done)
     assert f'errno {code}' in future.result().message
     # The emulated microcontroller meets the five failures on its next reads of the chip.
-    assert wait_for(lambda: node.rig.imu_board.i2c_errors >= before + 5)
+    assert wait_for(lambda: node.rig.imu_board.i2c_errors >= before + 5), (
+        before, node.rig.imu_board.i2c_errors, node.rig.chip._error_burst, node.rig.steps,
+        node._thread.is_alive(), repr(node.sim_error))

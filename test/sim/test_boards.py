@@ -135,3 +135,35 @@ def test_the_imu_board_forwards_samples_and_reports_i2c_errors():
     errors = [f for f in frames if isinstance(f.message, protocol.ErrorReport)]
     assert len(imu) == 295 and len(errors) == 5
     assert imu[-1].message.accel[2] == pytest.approx(16384 * 9.81 / 9.80665, abs=600)
+
+
+def test_an_i2c_error_while_configuring_is_retried_not_fatal():
+    chip = Mpu6050Emulator(seed=6)
+    chip.inject_errors(2, errno.EREMOTEIO)
+    board = ImuBoard(chip)
+    for k in range(50):
+        board.feed(k / 1000, np.array([0.0, 0.0, 9.81]), np.zeros(3))
+    frames = protocol.BinaryParser().feed(board.take_output())
+    assert sum(isinstance(f.message, protocol.ErrorReport) for f in frames) == 2
+    assert sum(isinstance(f.message, protocol.ImuRaw) for f in frames) > 40
+
+
+def test_a_commands_own_shorter_timeout_applies():
+    board = MotorBoard((0.1, 0.1))
+    board.receive(command(0, 0.5, 1, timeout_ms=10), 0.0)
+    assert board.drives(0.009)[0] == pytest.approx(0.5)
+    assert board.drives(0.011)[0] == 0.0
+
+
+def test_a_stuck_imu_keeps_sending_the_same_values():
+    chip = Mpu6050Emulator(seed=4)
+    board = ImuBoard(chip)
+    for k in range(50):
+        board.feed(k / 1000, np.array([0.0, 0.0, 9.81]), np.zeros(3))
+    board.take_output()
+    chip.stuck = True
+    for k in range(50, 150):
+        board.feed(k / 1000, np.array([5.0, 0.0, 9.81]), np.ones(3))
+    frames = [f for f in protocol.BinaryParser().feed(board.take_output())
+              if isinstance(f.message, protocol.ImuRaw)]
+    assert len(frames) == 100 and len({f.message for f in frames}) == 1

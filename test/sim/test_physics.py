@@ -155,3 +155,24 @@ def test_the_closed_form_contact_matches_the_point_by_point_bed(rig):
         rotations.append(settle(physics, (0.5, 0.5), 2.0).pose[3:])
     # Under 10 N of F1 the two agree on how the cube turns (the grid's resolution aside).
     assert rotations[0][1:] == pytest.approx(rotations[1][1:], rel=0.1)
+
+
+@pytest.mark.parametrize('key, value, message', [
+    ('physics_rate', 500.0, 'physics_rate: must be in'),
+    ('contact_damping_ratio', 1.5, 'contact_damping_ratio: must be in'),
+    ('pusher_stiffness', 1.0e8, 'pusher_stiffness: .* too stiff'),
+])
+def test_settings_that_would_blow_the_integration_up_are_refused(rig, key, value, message):
+    from softgrip_ros.model.rig import parse_rig, safe_load_yaml
+
+    data = safe_load_yaml(RIG.read_text())
+    data['fake_rig'][key] = value
+    with pytest.raises(ConfigError, match=message):
+        physics_params(parse_rig(data))
+
+
+def test_a_diverging_simulation_stops_with_a_clear_error(rig):
+    physics = RigPhysics(rig, physics_params(rig))
+    physics.state.twist[0] = float('inf')
+    with pytest.raises(Exception, match='diverged'):
+        physics.step((0.0, 0.0))

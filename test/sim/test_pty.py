@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 import time
 
 import pytest
@@ -84,3 +85,54 @@ def test_names_and_run_dir(tmp_path, monkeypatch):
     assert default_run_dir() == tmp_path / 'softgrip_ros'
     monkeypatch.delenv('XDG_RUNTIME_DIR')
     assert default_run_dir().name.startswith('softgrip_ros-')
+
+
+def test_a_second_rig_cannot_take_a_run_directory_in_use(tmp_path):
+    from softgrip_ros.model.rig import load_rig
+    from softgrip_ros.sim.fake_rig import FakeRig
+
+    rig = load_rig(Path(__file__).resolve().parents[2] / 'config/rig.yaml')
+    first = FakeRig(rig, run_dir=tmp_path)
+    try:
+        with pytest.raises(ConfigError, match='in use by another fake rig'):
+            FakeRig(rig, run_dir=tmp_path)
+        assert (tmp_path / 'imu').is_symlink()
+    finally:
+        first.close()
+    FakeRig(rig, run_dir=tmp_path).close()  # free again once the first has gone
+
+
+def test_unplugging_leaves_a_link_that_is_no_longer_ours(tmp_path):
+    a = PtyPort(tmp_path, 'ttyX')
+    b = PtyPort(tmp_path, 'ttyX')  # the same path handed to another port
+    a.unplug()
+    assert b.path.is_symlink()
+    b.close()
+    assert not b.path.exists()
+
+
+def test_a_slow_host_never_sees_a_frame_cut_in_half(tmp_path):
+    from softgrip_ros.devices import protocol
+
+    port = PtyPort(tmp_path, 'ttySLOW')
+    host = SerialPort(str(port.path), 460800, timeout=0.05)
+    try:
+        frame = protocol.encode(protocol.ImuRaw((1, 2, 3), 4, (5, 6, 7)), 0, 0)
+        sent = 0
+        for seq in range(3000):  # far more than the pty holds while nobody reads
+            sent += port.write(protocol.encode(protocol.ImuRaw((1, 2, 3), 4, (5, 6, 7)),
+                                               seq, 0))
+        parser = protocol.BinaryParser()
+        frames = []
+        for _ in range(500):
+            port.write(b'')  # lets queued bytes go as the host drains the pty
+            data = host.read(4096)
+            if not data and not port._pending:
+                break
+            frames += parser.feed(data)
+        assert frames and parser.stats.bad_crc == 0 and parser.stats.bad_length == 0
+        assert sent == len(frames) * len(frame)
+        assert parser.stats.sequence_gaps <= 1  # whole bursts dropped at most, never halves
+    finally:
+        host.close()
+        port.close()
