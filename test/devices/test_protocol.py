@@ -26,7 +26,14 @@ def test_crc_is_ccitt_false():
 
 
 def test_the_worked_examples_in_protocol_md_are_exact():
-    imu, cell, command = documented_examples()
+    imu, cell, command, ack, heartbeat, error = documented_examples()
+    assert ack == p.encode(p.MotorAck(1, 300, 0, 0.25), 17, 2_500_000)
+    assert heartbeat == p.encode(p.Heartbeat(1, 1, 3), 18, 2_600_000)
+    assert error == p.encode(p.ErrorReport(3, 7), 19, 2_700_000)
+    assert [p.crc16(f[2:-2]) for f in (ack, heartbeat, error)] == [0xC405, 0xE6A4, 0x259B]
+    # Every message type has its worked example.
+    kinds = {frame[3] for frame in documented_examples()}
+    assert kinds == set(p.MESSAGE_TYPES)
     assert imu == p.encode(p.ImuRaw((1, -2, 16384), -500, (3, 4, -5)), 7, 123456)
     assert cell == p.encode(p.LoadCellRaw((-1000, 250000)), 8, 4294967000)
     assert command == p.encode(p.MotorCommand(1, True, 0.25, 50), 300, 0)
@@ -266,3 +273,20 @@ def test_a_sender_that_restarts_its_count_is_followed_not_silenced():
 def test_encode_refuses_what_the_parser_would_drop(message):
     with pytest.raises(ConfigError):
         p.encode(message, 0, 0)
+
+
+@settings(max_examples=150)
+@given(st.lists(st.tuples(st.integers(0, 2 ** 32 - 1), count24, count24), min_size=1,
+                max_size=30), st.data())
+def test_ascii_bit_flips_and_truncation_never_make_a_value_up(rows, data):
+    stream = bytearray(b''.join(b'%d,%d,%d\n' % row for row in rows))
+    for _ in range(data.draw(st.integers(1, 6))):
+        bit = data.draw(st.integers(0, 8 * len(stream) - 1))
+        stream[bit // 8] ^= 1 << (bit % 8)
+    stream = bytes(stream[:data.draw(st.integers(0, len(stream)))])
+    whole_lines = {tuple(int(v) for v in raw.split(b','))
+                   for raw in stream.replace(b'\r', b'').split(b'\n')
+                   if re.fullmatch(rb'-?[0-9]+(,-?[0-9]+)*', raw)}
+    for frame in p.AsciiParser('load_cell', 2, True).feed(stream):
+        # Every value came from one whole, well-formed line of the input.
+        assert (frame.device_time_us, *frame.message.counts) in whole_lines
