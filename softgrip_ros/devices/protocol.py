@@ -241,9 +241,14 @@ def encode(message: Message, seq: int, device_time_us: int) -> bytes:
         # A field out of its wire range (a motor id of 256, say): the caller's mistake.
         raise ConfigError(f'{type(message).__name__} does not fit the wire format: {exc}') \
             from None
+    return encode_payload(message.TYPE, payload, seq, device_time_us)
+
+
+def encode_payload(kind: int, payload: bytes, seq: int, device_time_us: int) -> bytes:
+    """Return the binary frame of a payload as it is: no message checks (the raw path)."""
     if len(payload) > MAX_PAYLOAD:
         raise ConfigError(f'payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}')
-    body = HEADER.pack(VERSION, message.TYPE, seq % SEQ_MODULO, device_time_us % TIME_MODULO,
+    body = HEADER.pack(VERSION, kind, seq % SEQ_MODULO, device_time_us % TIME_MODULO,
                        len(payload)) + payload
     return SYNC + body + CRC.pack(crc16(body))
 

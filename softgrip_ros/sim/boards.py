@@ -84,10 +84,8 @@ class _Board:
 
     def send_payload(self, kind: int, payload: bytes, t: float) -> None:
         """Queue a frame from payload bytes as they are (no message checks: the raw path)."""
-        body = protocol.HEADER.pack(protocol.VERSION, kind, self._seq, self.device_time_us(t),
-                                    len(payload)) + payload
+        self._output += protocol.encode_payload(kind, payload, self._seq, self.device_time_us(t))
         self._seq = (self._seq + 1) % protocol.SEQ_MODULO
-        self._output += protocol.SYNC + body + protocol.CRC.pack(protocol.crc16(body))
         self.frames_sent += 1
 
     def send_line(self, text: str) -> None:

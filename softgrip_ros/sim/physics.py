@@ -161,6 +161,20 @@ class DiscreteBedPhysics:
         self.inertia = rig.mass * rig.edge_length ** 2 / 6.0
         self._inverse_mass = np.array([1.0 / self.mass] * 3 + [1.0 / self.inertia] * 3)
         self._inverse_mass_list = self._inverse_mass.tolist()
+        axis, point = rig.external_force.direction, rig.external_force.point
+        # Motion of the vertex along the probe axis per [d; theta], and the wrench per newton.
+        self._probe_row = np.concatenate([axis, np.cross(point, axis)])
+        self._probe_list = self._probe_row.tolist()
+        self._motors = (params.grasp_motor, params.push_motor)
+        self._lag_list = [1.0 - math.exp(-self.dt / m.electrical_time_constant)
+                          for m in self._motors]
+        self.state = PhysicsState()
+        self.acceleration = [0.0] * 6
+        self._setup_contacts(rig, params)
+        self._last = self._forces(self.state)
+
+    def _setup_contacts(self, rig: RigDescription, params: PhysicsParams) -> None:
+        """Precompute the point grids of both beds (what this class's _forces sums over)."""
         contacts = [_Contact(rig, k, params.contact_offsets[k], params.rings, params.sectors)
                     for k in range(2)]
         per = len(contacts[0].points)
@@ -181,24 +195,9 @@ class DiscreteBedPhysics:
         self._jt = np.einsum('kab,kmbj->kmaj', projector, jac).reshape(2, per * 3, 6)
         self._centre_rows = np.array([c.centre_normal_row for c in contacts])  # (2, 6)
         self._twist_rows = np.concatenate([np.zeros((2, 3)), self._normals], axis=1)
-        self._points = [c.points for c in contacts]
-        axis, point = rig.external_force.direction, rig.external_force.point
-        # Motion of the vertex along the probe axis per [d; theta], and the wrench per newton.
-        self._probe_row = np.concatenate([axis, np.cross(point, axis)])
-        self._probe_list = self._probe_row.tolist()
-        self._motors = (params.grasp_motor, params.push_motor)
-        self._lag = np.array([1.0 - math.exp(-self.dt / m.electrical_time_constant)
-                              for m in self._motors])
-        self._lag_list = self._lag.tolist()
-        self._full_force = np.array([m.max_force for m in self._motors])
-        self._friction = np.array([m.viscous_friction for m in self._motors])
-        self._rod_mass = np.array([m.moving_mass for m in self._motors])
-        self.state = PhysicsState()
-        self.acceleration = [0.0] * 6
         # Where each contact was made (the stick reference of its tangential springs).
         self._stick = np.zeros((2, 6))
         self._touching = np.zeros(2, dtype=bool)
-        self._last = self._forces(self.state)
 
     # Forces ----------------------------------------------------------------------------------
 
@@ -379,18 +378,18 @@ class RigPhysics(DiscreteBedPhysics):
     resists twist with its pressure-weighted second moment ``(2/5) a^2``.
     """
 
-    def __init__(self, rig: RigDescription, params: PhysicsParams) -> None:
+    def _setup_contacts(self, rig: RigDescription, params: PhysicsParams) -> None:
+        """Precompute each contact's frame and constants; no point grid is needed."""
         self._analytic = []
-        for k in range(min(2, len(rig.fingertips))):
+        for k in range(2):
             tip = rig.fingertips[k]
             rotation = tip.frame.rotation
             t1, t2, n = (tuple(float(v) for v in rotation[:, i]) for i in range(3))
-            offset = params.contact_offsets[k] if k < len(params.contact_offsets) else (0, 0)
+            offset = params.contact_offsets[k]
             centre = tuple(float(v) for v in
                            tip.frame.position + offset[0] * rotation[:, 0]
                            + offset[1] * rotation[:, 1])
-            radius = tip.geometry.radius
-            self._analytic.append((centre, t1, t2, n, radius, tip.geometry.e_star,
+            self._analytic.append((centre, t1, t2, n, tip.geometry.radius, tip.geometry.e_star,
                                    tip.geometry.g_star))
         self._stick_pose = [(0.0,) * 6, (0.0,) * 6]
         self._was_touching = [False, False]
@@ -399,7 +398,6 @@ class RigPhysics(DiscreteBedPhysics):
             return a * b / (a + b)
         self._normal_mass = (reduced(rig.mass, params.grasp_motor.moving_mass), rig.mass)
         self._probe_mass = reduced(rig.mass, params.push_motor.moving_mass)
-        super().__init__(rig, params)
 
     def _contact(self, k: int, pose: tuple, twist: tuple, apex: float, apex_rate: float,
                  zeta: float) -> tuple | None:
