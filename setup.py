@@ -32,6 +32,7 @@ setup(
             'imu_driver = softgrip_ros.nodes.imu_driver:main',
             'load_cell = softgrip_ros.nodes.load_cell:main',
             'force_controller = softgrip_ros.nodes.force_controller:main',
+            'stiffness_estimator = softgrip_ros.nodes.stiffness_estimator:main',
 
         ],
     },

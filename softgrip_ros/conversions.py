@@ -7,11 +7,11 @@ tests call without a ROS context. Units are REP 103's SI throughout.
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
 import numpy as np
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu, JointState, Temperature
-from std_msgs.msg import Header
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 
 from softgrip_ros.model.grasp import FloatArray
 
@@ -114,3 +114,64 @@ def temperature(stamp_ns: int, celsius: float, frame_id: str, variance: float = 
     """Return a temperature reading (degrees C)."""
     return Temperature(header=header(stamp_ns, frame_id), temperature=float(celsius),
                        variance=float(variance))
+
+
+def stamp_ns(header: Header) -> int:
+    """Return a header's stamp as nanoseconds."""
+    stamp = header.stamp
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _set_stamp(header: Header, stamp_ns: int) -> None:
+    stamp = header.stamp
+    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+
+
+def fill_pose(msg: PoseStamped, stamp_ns: int, position: list[float],
+              quaternion: tuple[float, float, float, float]) -> PoseStamped:
+    """Write a position (m) and orientation (x, y, z, w) into a kept PoseStamped, like fill_imu."""
+    _set_stamp(msg.header, stamp_ns)
+    p, q = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = position
+    q.x, q.y, q.z, q.w = quaternion
+    return msg
+
+
+def fill_screw(msg: TwistStamped, stamp_ns: int, screw: list[float]) -> TwistStamped:
+    """Write a displacement screw [d; theta] (m, rad) into a kept TwistStamped.
+
+    geometry_msgs has no screw message; a twist has the same six slots (linear, angular), and
+    the topic's documentation says it is a displacement, not a velocity.
+    """
+    _set_stamp(msg.header, stamp_ns)
+    linear, angular = msg.twist.linear, msg.twist.angular
+    linear.x, linear.y, linear.z, angular.x, angular.y, angular.z = screw
+    return msg
+
+
+def fill_wrench(msg: WrenchStamped, stamp_ns: int, force: list[float],
+                torque: list[float]) -> WrenchStamped:
+    """Write a force (N) and torque (N*m) into a kept WrenchStamped."""
+    _set_stamp(msg.header, stamp_ns)
+    f, t = msg.wrench.force, msg.wrench.torque
+    f.x, f.y, f.z = force
+    t.x, t.y, t.z = torque
+    return msg
+
+
+def fill_vector3(msg: Vector3Stamped, stamp_ns: int, vector: list[float]) -> Vector3Stamped:
+    """Write a 3-vector into a kept Vector3Stamped."""
+    _set_stamp(msg.header, stamp_ns)
+    v = msg.vector
+    v.x, v.y, v.z = vector
+    return msg
+
+
+def labelled_matrix(matrix: FloatArray, row_label: str, column_label: str
+                    ) -> Float64MultiArray:
+    """Return a 2-D matrix row-major, its dimensions labelled (e.g. what rows and columns are)."""
+    rows, columns = matrix.shape
+    msg = Float64MultiArray(data=[float(v) for v in matrix.reshape(-1)])
+    msg.layout.dim = [MultiArrayDimension(label=row_label, size=rows, stride=rows * columns),
+                      MultiArrayDimension(label=column_label, size=columns, stride=columns)]
+    return msg

@@ -1,0 +1,438 @@
+"""The stiffness estimator's core: the grasp model run live on force and orientation samples.
+
+Forward: from the measured grasp force and external force F1, the cube's displacement screw
+``D = K_G(grasp)^-1 W(F1)`` relative to a reference pose. Inverse: from the IMU's orientation
+relative to that reference, the F1 that explains the turn, and each contact's wrench under it.
+Both use :class:`~softgrip_ros.model.rig.GraspModel` and :class:`~softgrip_ros.model.grasp.
+GraspStiffness`; the estimator adds what a live stream needs and the library does not:
+
+* K_G is rebuilt only when the grasp force has moved by more than a tolerance since the last
+  build (the contact areas follow the grasp force; a rebuild costs about 80 us, an update a
+  few), and on a new rig description.
+* Every update is linear in F1 at a fixed K_G, so the response to one newton is computed at
+  each rebuild and an update scales it: the same numbers as the library's (to rounding, which
+  the tests hold to 1e-12), in plain floats.
+* A sample that is stale, stamped zero or in the future, or not finite, produces nothing but a
+  counted reason; so does an update whose other inputs are stale, a grasp too light to model,
+  an inference without a reference pose, and one whose observability is poor.
+* The reference pose is captured on request, or automatically once the grasp force has held
+  steady for a set time with F1 near zero; a release (or a grasp force moved far from the one
+  at capture) arms the automatic capture again.
+
+Imports no rclpy: the node (nodes/stiffness_estimator.py) feeds it floats and stamps.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Mapping
+import copy
+from dataclasses import dataclass
+import math
+from typing import Any
+
+import numpy as np
+
+from softgrip_ros.errors import ConfigError, UnobservableError
+from softgrip_ros.model.grasp import FloatArray, GraspStiffness
+from softgrip_ros.model.rig import GraspModel, RigDescription, parse_rig
+
+#: What each fingertip may have changed at run time, and the contact model's keys likewise.
+FINGERTIP_KEYS = ('diameter', 'thickness', 'youngs_modulus', 'poisson_ratio')
+CONTACT_MODEL_KEYS = ('m', 'n', 'source')
+#: Labels of the 6x6 matrix's rows (wrench) and columns (displacement screw).
+WRENCH_LABELS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
+DISPLACEMENT_LABELS = ('dx', 'dy', 'dz', 'thx', 'thy', 'thz')
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The estimator's tunables (SI units); validated by :meth:`check`."""
+
+    stale_timeout: float = 0.2          # s: an input older than this is not used
+    stiffness_tolerance: float = 0.5    # N: grasp force change that rebuilds K_G
+    min_grasp: float = 2.0              # N: below this there is no grasp to model
+    max_condition: float = 1.0e3        # inference withheld above this noise amplification
+    auto_reference: bool = True
+    steady_time: float = 1.0            # s the grasp force must hold for an automatic capture
+    steady_tolerance: float = 0.3       # N: half the band it must hold within
+    reference_max_external: float = 0.3  # N: |F1| above this blocks an automatic capture
+    reference_rearm: float = 2.0        # N: a grasp moved this far from capture re-arms it
+
+    def check(self) -> EstimatorSettings:
+        """Return self, or raise ConfigError naming the first bad setting."""
+        for name in ('stale_timeout', 'stiffness_tolerance', 'min_grasp', 'max_condition',
+                     'steady_time', 'steady_tolerance', 'reference_max_external',
+                     'reference_rearm'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise ConfigError(f'estimator setting {name} must be a finite number > 0, '
+                                  f'got {value!r}')
+        return self
+
+
+class Prediction:
+    """A forward update: the displacement screw [d; theta] (m, rad) caused by F1."""
+
+    __slots__ = ('stamp_ns', 'external_force', 'grasp_force', 'displacement', 'quaternion')
+
+    def __init__(self, stamp_ns: int, external_force: float, grasp_force: float,
+                 displacement: list[float], quaternion: tuple[float, float, float, float]
+                 ) -> None:
+        self.stamp_ns = stamp_ns
+        self.external_force = external_force
+        self.grasp_force = grasp_force
+        self.displacement = displacement
+        self.quaternion = quaternion
+
+
+class Inference:
+    """An inverse update: F1 (N along the rig's direction) explaining the measured turn.
+
+    ``force`` and ``moment`` are F1 as a vector and its moment about the object's centre;
+    ``contact_wrenches`` each fingertip's wrench on the cube (object frame, [f; m]) under it;
+    ``rotation`` the measured turn (rad) and ``residual`` the measured less the predicted turn
+    (None without a fresh prediction); ``condition`` the inversion's noise amplification.
+    """
+
+    __slots__ = ('stamp_ns', 'magnitude', 'force', 'moment', 'contact_wrenches', 'rotation',
+                 'residual', 'condition', 'unexplained')
+
+    def __init__(self, stamp_ns: int, magnitude: float, force: list[float],
+                 moment: list[float], contact_wrenches: list[list[float]],
+                 rotation: list[float], residual: list[float] | None, condition: float,
+                 unexplained: float) -> None:
+        self.stamp_ns = stamp_ns
+        self.magnitude = magnitude
+        self.force = force
+        self.moment = moment
+        self.contact_wrenches = contact_wrenches
+        self.rotation = rotation
+        self.residual = residual
+        self.condition = condition
+        self.unexplained = unexplained
+
+
+@dataclass(frozen=True)
+class Build:
+    """K_G at one grasp force, with what every update needs precomputed from it."""
+
+    grasp_force: float
+    stiffness: GraspStiffness
+    matrix: FloatArray
+    response: list[float]           # D per newton of F1
+    contact_base: list[list[float]]  # contact wrenches (object frame) at F1 = 0
+    contact_per_newton: list[list[float]]
+    condition: float                # inf: F1 does not turn the cube
+    column: list[float]             # turn per newton of F1
+    column_sq: float
+    indentations: tuple[float | None, ...]
+    beyond_hertz: tuple[bool, ...]
+
+
+def quaternion_from_rotvec(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """Return the unit quaternion (x, y, z, w) of a rotation vector, in plain floats."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-8:
+        # sin(a/2)/a = 1/2 - a^2/48 + ...: exact to rounding here, and no 0/0.
+        s = 0.5 - angle * angle / 48.0
+    else:
+        s = math.sin(0.5 * angle) / angle
+    return (s * x, s * y, s * z, math.cos(0.5 * angle))
+
+
+def relative_rotvec(reference: tuple[float, float, float, float],
+                    current: tuple[float, float, float, float]) -> list[float]:
+    """Return the rotation vector of ``reference^-1 * current`` (both xyzw): the turn since.
+
+    Expressed in the reference body frame, which is the object frame at the reference pose.
+    """
+    ax, ay, az, aw = reference
+    bx, by, bz, bw = current
+    # conj(a) * b, written out.
+    w = aw * bw + ax * bx + ay * by + az * bz
+    x = aw * bx - ax * bw - ay * bz + az * by
+    y = aw * by + ax * bz - ay * bw - az * bx
+    z = aw * bz - ax * by + ay * bx - az * bw
+    if w < 0.0:  # the shorter way round
+        w, x, y, z = -w, -x, -y, -z
+    v = math.sqrt(x * x + y * y + z * z)
+    if v < 1e-12:
+        scale = 2.0 / w if w > 0.0 else 0.0
+    else:
+        scale = 2.0 * math.atan2(v, w) / v
+    return [scale * x, scale * y, scale * z]
+
+
+def rig_with_overrides(rig: RigDescription, overrides: Mapping[str, Any],
+                       source: str = 'parameters') -> RigDescription:
+    """Return the rig with some model values replaced, validated as a rig file would be.
+
+    Keys: ``fingertips.<name>.<key>`` for the keys in FINGERTIP_KEYS and
+    ``contact_model.<key>`` for CONTACT_MODEL_KEYS. A bad value raises ConfigError with the
+    reason (``fingertips[0].diameter: must be a number > 0, got -0.02``), and a model the
+    values make singular is refused too, so the caller's rig stays in force.
+    """
+    raw = copy.deepcopy(dict(rig.raw))
+    tips = {str(tip.get('name', f'fingertip{i}')): tip
+            for i, tip in enumerate(raw.get('fingertips', []))}
+    for key, value in overrides.items():
+        parts = key.split('.')
+        if len(parts) == 3 and parts[0] == 'fingertips' and parts[2] in FINGERTIP_KEYS:
+            if parts[1] not in tips:
+                raise ConfigError(f'{key}: no fingertip named {parts[1]!r}')
+            tips[parts[1]][parts[2]] = value
+        elif len(parts) == 2 and parts[0] == 'contact_model' and parts[1] in CONTACT_MODEL_KEYS:
+            raw.setdefault('contact_model', {})[parts[1]] = value
+        else:
+            raise ConfigError(f'{key}: not a model value that can be changed at run time')
+    new = parse_rig(raw, source)
+    try:
+        new.grasp_model().stiffness(new.grasp_force)
+    except UnobservableError as exc:
+        raise ConfigError(f'{source}: {exc}') from None
+    return new
+
+
+def build(model: GraspModel, rig: RigDescription, grasp_force: float) -> Build:
+    """Return K_G at ``grasp_force`` and the per-newton responses an update scales."""
+    stiffness = model.stiffness(grasp_force)
+    point, direction = rig.external_force.point, rig.external_force.direction
+    unit = stiffness.predict(direction, point)
+    zero = stiffness.predict(np.zeros(3), point)
+    per_newton = unit.contact_wrenches_object - zero.contact_wrenches_object
+    try:
+        inverter = stiffness.inverter(point, direction, max_condition=math.inf)
+        condition = inverter.condition
+    except UnobservableError:
+        condition = math.inf
+    column = unit.displacement[3:].tolist()
+    column_sq = sum(c * c for c in column)
+    if not column_sq > 0.0:
+        condition = math.inf
+    states = model.contact_states(grasp_force)
+    return Build(float(grasp_force), stiffness, stiffness.matrix.copy(),
+                 unit.displacement.tolist(), zero.contact_wrenches_object.tolist(),
+                 per_newton.tolist(), float(condition), column, column_sq,
+                 tuple(s.indentation for s in states), tuple(s.beyond_validity for s in states))
+
+
+class StiffnessEstimator:
+    """Runs the grasp model on live samples; see the module docstring.
+
+    Feed it with :meth:`on_grasp`, :meth:`on_external` and :meth:`on_orientation`, each with the
+    sample's stamp and the current time (ns, same clock). They return what to publish, or None
+    with the reason counted in :attr:`withheld`.
+    """
+
+    def __init__(self, rig: RigDescription, settings: EstimatorSettings | None = None) -> None:
+        self.settings = (settings or EstimatorSettings()).check()
+        self.rig = rig
+        self.model = rig.grasp_model()
+        self.fingertip_names = tuple(tip.name for tip in rig.fingertips)
+        direction, point = rig.external_force.direction, rig.external_force.point
+        self._direction = direction.tolist()
+        self._moment_per_newton = np.cross(point, direction).tolist()
+        self.build: Build | None = None
+        self.builds = 0
+        self.withheld: Counter[str] = Counter()
+        self.last_withheld = ''
+        self.grasp: tuple[int, float] | None = None
+        self.external: tuple[int, float] | None = None
+        self.orientation: tuple[int, tuple[float, float, float, float]] | None = None
+        self.reference: tuple[float, float, float, float] | None = None
+        self.reference_stamp_ns = 0
+        self.reference_grasp = 0.0
+        self.references = 0
+        self._armed = self.settings.auto_reference
+        self._window: deque[tuple[int, float]] = deque()
+        self.prediction: Prediction | None = None
+
+    # Inputs ------------------------------------------------------------------------------------
+
+    def _withhold(self, reason: str) -> None:
+        self.withheld[reason] += 1
+        self.last_withheld = reason
+
+    def _sample_ok(self, what: str, stamp_ns: int, now_ns: int, finite: bool) -> bool:
+        if not finite:
+            self._withhold(f'{what}: not finite')
+            return False
+        if stamp_ns <= 0:
+            self._withhold(f'{what}: stamped zero')
+            return False
+        limit = int(self.settings.stale_timeout * 1e9)
+        if now_ns - stamp_ns > limit:
+            self._withhold(f'{what}: stale')
+            return False
+        if stamp_ns - now_ns > limit:
+            self._withhold(f'{what}: stamped in the future')
+            return False
+        return True
+
+    def _fresh(self, sample: tuple[int, Any] | None, stamp_ns: int) -> bool:
+        return (sample is not None
+                and abs(stamp_ns - sample[0]) <= self.settings.stale_timeout * 1e9)
+
+    def on_grasp(self, stamp_ns: int, force: float, now_ns: int) -> bool:
+        """Take a grasp-force sample (N); return True when K_G was rebuilt (republish it)."""
+        if not self._sample_ok('grasp force', stamp_ns, now_ns, math.isfinite(force)):
+            return False
+        self.grasp = (stamp_ns, force)
+        s = self.settings
+        if force < s.min_grasp:
+            self._window.clear()
+            if s.auto_reference:
+                self._armed = True  # released: the next grasp gets a reference of its own
+            self.reference = None
+            return False
+        if self.reference is not None and abs(force - self.reference_grasp) > s.reference_rearm:
+            self._armed = s.auto_reference
+        rebuilt = False
+        if self.build is None or abs(force - self.build.grasp_force) > s.stiffness_tolerance:
+            rebuilt = self._rebuild(force)
+        if self._armed:
+            self._watch_steady(stamp_ns, force, now_ns)
+        return rebuilt
+
+    def _rebuild(self, grasp_force: float) -> bool:
+        try:
+            self.build = build(self.model, self.rig, grasp_force)
+        except (UnobservableError, ConfigError) as exc:
+            self.build = None
+            self._withhold(f'model: {exc}')
+            return False
+        self.builds += 1
+        return True
+
+    def _watch_steady(self, stamp_ns: int, force: float, now_ns: int) -> None:
+        s = self.settings
+        window = self._window
+        window.append((stamp_ns, force))
+        span = int(s.steady_time * 1e9)
+        while stamp_ns - window[0][0] > span:
+            window.popleft()
+        values = [v for _, v in window]
+        if max(values) - min(values) > 2.0 * s.steady_tolerance:
+            # Start the wait again from the samples that still agree with the newest.
+            while window and abs(window[0][1] - force) > s.steady_tolerance:
+                window.popleft()
+            return
+        # The window is only as long as the samples in it: steady means held for the whole time
+        # (less one sample period, which the stamps of 80 samples/s cannot resolve).
+        if stamp_ns - window[0][0] < span * 0.95:
+            return
+        external = self.external
+        if (external is not None and self._fresh(external, stamp_ns)
+                and abs(external[1]) > s.reference_max_external):
+            return
+        if self.capture_reference(now_ns)[0]:
+            self._armed = False
+
+    def capture_reference(self, now_ns: int) -> tuple[bool, str]:
+        """Take the latest orientation as the reference pose; return (done, message)."""
+        s = self.settings
+        orientation, grasp = self.orientation, self.grasp
+        if orientation is None or now_ns - orientation[0] > s.stale_timeout * 1e9:
+            return False, 'no recent IMU orientation'
+        if grasp is None or now_ns - grasp[0] > s.stale_timeout * 1e9:
+            return False, 'no recent grasp force'
+        if grasp[1] < s.min_grasp:
+            return False, f'no grasp: {grasp[1]:.2f} N is below min_grasp {s.min_grasp:g} N'
+        self.reference = orientation[1]
+        self.reference_stamp_ns = orientation[0]
+        self.reference_grasp = grasp[1]
+        self.references += 1
+        self._window.clear()
+        return True, f'reference captured at a grasp force of {grasp[1]:.2f} N'
+
+    def on_external(self, stamp_ns: int, force: float, now_ns: int) -> Prediction | None:
+        """Take an F1 sample (N along the rig's direction); return the forward prediction."""
+        if not self._sample_ok('external force', stamp_ns, now_ns, math.isfinite(force)):
+            return None
+        self.external = (stamp_ns, force)
+        grasp = self._usable_grasp(stamp_ns)
+        if grasp is None:
+            return None
+        d = [force * r for r in grasp.response]
+        q = quaternion_from_rotvec(d[3], d[4], d[5])
+        self.prediction = Prediction(stamp_ns, force, grasp.grasp_force, d, q)
+        return self.prediction
+
+    def _usable_grasp(self, stamp_ns: int) -> Build | None:
+        if not self._fresh(self.grasp, stamp_ns):
+            self._withhold('grasp force: none recent')
+            return None
+        if self.grasp[1] < self.settings.min_grasp:
+            self._withhold('grasp force: below min_grasp')
+            return None
+        if self.build is None:
+            self._withhold('model: no grasp stiffness')
+            return None
+        return self.build
+
+    def offer_orientation(self, stamp_ns: int,
+                          quaternion: tuple[float, float, float, float]) -> None:
+        """Keep an orientation for a reference capture without an inverse update (cheap)."""
+        x, y, z, w = quaternion
+        norm_sq = x * x + y * y + z * z + w * w
+        if stamp_ns > 0 and math.isfinite(norm_sq) and norm_sq > 0.5:
+            self.orientation = (stamp_ns, quaternion)
+
+    def on_orientation(self, stamp_ns: int, quaternion: tuple[float, float, float, float],
+                       now_ns: int) -> Inference | None:
+        """Take the IMU's orientation (x, y, z, w); return the inferred F1 and contacts."""
+        x, y, z, w = quaternion
+        norm_sq = x * x + y * y + z * z + w * w
+        if not self._sample_ok('orientation', stamp_ns, now_ns,
+                               math.isfinite(norm_sq) and norm_sq > 0.5):
+            return None
+        self.orientation = (stamp_ns, quaternion)
+        if self.reference is None:
+            self._withhold('inference: no reference pose')
+            return None
+        grasp = self._usable_grasp(stamp_ns)
+        if grasp is None:
+            return None
+        if grasp.condition > self.settings.max_condition:
+            self._withhold('inference: poorly observable')
+            return None
+        theta = relative_rotvec(self.reference, quaternion)
+        t0, t1, t2 = theta
+        a0, a1, a2 = grasp.column
+        along = a0 * t0 + a1 * t1 + a2 * t2
+        magnitude = along / grasp.column_sq
+        unexplained = math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - magnitude * along, 0.0))
+        wrenches = [[b + magnitude * p for b, p in zip(base, per)]
+                    for base, per in zip(grasp.contact_base, grasp.contact_per_newton)]
+        prediction = self.prediction
+        residual = None
+        if prediction is not None and self._fresh(self.external, stamp_ns):
+            p = prediction.displacement
+            residual = [t0 - p[3], t1 - p[4], t2 - p[5]]
+        return Inference(stamp_ns, magnitude, [magnitude * u for u in self._direction],
+                         [magnitude * m for m in self._moment_per_newton], wrenches, theta,
+                         residual, grasp.condition, unexplained)
+
+    # Model changes -----------------------------------------------------------------------------
+
+    def set_rig(self, rig: RigDescription) -> None:
+        """Adopt a validated rig description (see :func:`rig_with_overrides`); rebuild K_G."""
+        model = rig.grasp_model()
+        self.rig, self.model = rig, model
+        direction, point = rig.external_force.direction, rig.external_force.point
+        self._direction = direction.tolist()
+        self._moment_per_newton = np.cross(point, direction).tolist()
+        self.prediction = None
+        if self.build is not None:
+            self._rebuild(self.build.grasp_force)
+        elif self.grasp is not None and self.grasp[1] >= self.settings.min_grasp:
+            self._rebuild(self.grasp[1])
+
+    def set_settings(self, settings: EstimatorSettings) -> None:
+        """Adopt new settings (validated); the automatic capture follows auto_reference."""
+        self.settings = settings.check()
+        if not settings.auto_reference:
+            self._armed = False
+        elif self.reference is None:
+            self._armed = True
