@@ -23,6 +23,13 @@ import numpy as np
 from softgrip_ros.errors import ConfigError
 
 TIME_MODULO = 1 << 32  # device time wraps here (about 71.6 minutes of microseconds)
+#: A microcontroller's crystal is off by well under this (typically 20-100 ppm); a fitted drift
+#: beyond it is host jitter (a loaded machine at start-up), not the device's clock: a line
+#: through two points 0.5 s apart, one of them 0.1 s late, says 0.2. An RC oscillator (the
+#: MPU6050's, +-1 % or so) needs a wider bound: ``max_drift``.
+MAX_DRIFT = 1.0e-3
+#: Below this span of device time the envelope is too short to fit a drift to at all.
+MIN_DRIFT_SPAN_S = 1.0
 
 
 class ArrivalClock:
@@ -46,13 +53,14 @@ class DeviceClockMapper:
     ``bucket_s`` is the span of device time whose fastest sample makes one envelope point;
     ``window_s`` the span of envelope points in the fit. A device time that jumps backwards by
     more than ``reset_jump_s`` (a rebooted device), or forwards by that much more than host time
-    has advanced, restarts the estimate; ``resets`` counts those.
+    has advanced, restarts the estimate; ``resets`` counts those. The fitted drift is held
+    within ``max_drift``, and fitted at all only over at least MIN_DRIFT_SPAN_S of device time.
     """
 
     source = 'device'
 
     def __init__(self, latency_s: float = 0.0, bucket_s: float = 0.5, window_s: float = 20.0,
-                 reset_jump_s: float = 1.0) -> None:
+                 reset_jump_s: float = 1.0, max_drift: float = MAX_DRIFT) -> None:
         if not (math.isfinite(latency_s) and 0.0 <= latency_s < 1.0):
             raise ConfigError(f'latency must be in [0, 1) s, got {latency_s!r}')
         if not (0.0 < bucket_s < window_s):
@@ -61,6 +69,7 @@ class DeviceClockMapper:
         self._bucket_us = round(bucket_s * 1e6)
         self._max_points = max(2, math.ceil(window_s / bucket_s))
         self._reset_jump_us = round(reset_jump_s * 1e6)
+        self._max_drift = max_drift
         self.resets = 0
         self._restart()
 
@@ -144,11 +153,14 @@ class DeviceClockMapper:
         if len(self._points) < 2:
             return
         t, delay = np.array(self._points).T
-        slope, intercept = np.polyfit(t, delay, 1)
+        slope = 0.0
+        if t[-1] - t[0] >= MIN_DRIFT_SPAN_S:
+            slope = min(max(float(np.polyfit(t, delay, 1)[0]), -self._max_drift), self._max_drift)
         # A line through bucket minima sits on the envelope only on average; lower it onto the
-        # fastest points so the floor, not the mean of the minima, is what is mapped.
-        intercept += float(np.min(delay - (slope * t + intercept)))
-        self._drift, self._offset_s = float(slope), float(intercept)
+        # fastest points so the floor, not the mean of the minima, is what is mapped, and no
+        # sample the fit has seen is stamped after it arrived.
+        intercept = float(np.min(delay - slope * t))
+        self._drift, self._offset_s = slope, intercept
 
     def _map(self, device_us: int) -> int:
         t = (device_us - self._origin_us) * 1e-6

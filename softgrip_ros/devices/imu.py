@@ -42,6 +42,9 @@ FIFO_ALL = reg.FIFO_ACCEL | reg.FIFO_TEMP | reg.FIFO_GYRO
 SAMPLES_PER_READ = SMBUS_BLOCK_MAX // reg.DATA_LENGTH
 RESET_WAIT = 0.1     # s: the register map's device-reset time
 WAKE_WAIT = 0.03     # s: gyro start-up before its PLL clocks the chip
+#: How far the chip's sample clock may be from nominal: about +-1 % with the gyro's PLL as its
+#: clock source (which the driver selects), doubled for margin.
+CHIP_CLOCK_TOLERANCE = 0.02
 _DATA = struct.Struct('>7h')
 _COUNT = struct.Struct('>H')
 DEG = math.pi / 180.0
@@ -182,7 +185,8 @@ class Mpu6050:
     def _restart_clock(self) -> None:
         # The chip's sample count is its clock; a restarted FIFO starts a new one. Buckets of
         # 0.1 s let the envelope follow the chip's oscillator (within about 1 %) quickly.
-        self._mapper = DeviceClockMapper(bucket_s=0.1, window_s=5.0)
+        self._mapper = DeviceClockMapper(bucket_s=0.1, window_s=5.0,
+                                         max_drift=CHIP_CLOCK_TOLERANCE)
         self._index = 0
         self._last_single_ns: int | None = None
 

@@ -279,6 +279,8 @@ class LoadCellNode(Node):
         try:
             self._handle(frames, arrival_ns)
         except Exception as exc:  # noqa: BLE001 - reported, and the thread lives on
+            if not self.context.ok():
+                return  # shutting down (SIGINT took the context first): nothing to report
             self.internal_errors += 1
             self._last_internal_error = f'{type(exc).__name__}: {exc}'
             self.get_logger().error(f'handling load-cell frames failed: '

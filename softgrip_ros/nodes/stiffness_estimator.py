@@ -106,6 +106,8 @@ class StiffnessEstimatorNode(Node):
         self.received = dict.fromkeys(INPUTS, 0)
         self.published = {'predicted_pose': 0, 'inferred_external_force': 0}
         self._arrived: dict[str, float | None] = dict.fromkeys(INPUTS)
+        # Arrival less stamp of each input's latest sample: its transport and stamping delay.
+        self._delay_ns: dict[str, int | None] = dict.fromkeys(INPUTS)
         self._window = (time.monotonic(), dict(self.received))
         self.rates = dict.fromkeys(INPUTS, 0.0)
         self._withheld_reported = dict(self.core.withheld)
@@ -268,7 +270,9 @@ class StiffnessEstimatorNode(Node):
     def _grasp_update(self, msg: WrenchStamped) -> None:
         stamp = conversions.stamp_ns(msg.header)
         captured = self.core.references
-        if self.core.on_grasp(stamp, self._component(msg, 0), self._now()):
+        now = self._now()
+        self._delay_ns['grasp_force'] = now - stamp
+        if self.core.on_grasp(stamp, self._component(msg, 0), now):
             self._publish_stiffness()
         if self.core.references != captured:
             self._reference_captured('automatically')
@@ -280,8 +284,9 @@ class StiffnessEstimatorNode(Node):
 
     def forward(self, msg: WrenchStamped) -> None:
         """One forward update: an F1 sample in, the predicted pose and screw out."""
-        prediction = self.core.on_external(conversions.stamp_ns(msg.header),
-                                           self._component(msg, 1), self._now())
+        stamp, now = conversions.stamp_ns(msg.header), self._now()
+        self._delay_ns['external_force'] = now - stamp
+        prediction = self.core.on_external(stamp, self._component(msg, 1), now)
         if prediction is None:
             return
         d, stamp = prediction.displacement, prediction.stamp_ns
@@ -303,10 +308,13 @@ class StiffnessEstimatorNode(Node):
         if 0 <= stamp - self._last_inverse_ns < self._inverse_period_ns:
             self.core.offer_orientation(stamp, quaternion)
             return
-        inference = self.core.on_orientation(stamp, quaternion, self._now())
+        now = self._now()
+        self._delay_ns['imu'] = now - stamp
+        # Due or not, the next one is a period on: a withheld update is not retried per sample.
+        self._last_inverse_ns = stamp
+        inference = self.core.on_orientation(stamp, quaternion, now)
         if inference is None:
             return
-        self._last_inverse_ns = stamp
         self._force_pub.publish(conversions.fill_wrench(self._force_msg, stamp, inference.force,
                                                         inference.moment))
         for pub, message, wrench in zip(self._contact_pubs, self._contact_msgs,
@@ -364,6 +372,8 @@ class StiffnessEstimatorNode(Node):
             age = None if arrived is None else now - arrived
             values[f'{name}_rate_hz'] = round(self.rates[name], 1)
             values[f'{name}_age_s'] = 'never' if age is None else round(age, 3)
+            delay = self._delay_ns[name]
+            values[f'{name}_delay_ms'] = 'n/a' if delay is None else round(delay / 1e6, 2)
             if age is None or age > stale:
                 problems.append((DiagnosticStatus.STALE, f'{name}: no recent samples'))
         new_withheld = {k: v - self._withheld_reported.get(k, 0)

@@ -75,3 +75,21 @@ def test_bad_settings_are_refused(kwargs):
 def test_out_of_range_device_times_are_refused():
     with pytest.raises(ConfigError, match='uint32'):
         DeviceClockMapper().stamp(0, TIME_MODULO)
+
+
+def test_a_loaded_start_up_does_not_stamp_samples_in_the_future():
+    # The first half-second's samples arrive fast, the next one's 0.1 s late (a machine busy
+    # starting processes): a line through the two would say 20 % drift and stamp everything
+    # after it far in the future. The drift is held to what a device clock can do, so a stamp
+    # is ahead of its arrival by at most that drift over the fit's window (1e-3 x 10 s).
+    mapper = DeviceClockMapper()
+    host = 1_700_000_000_000_000_000
+    worst_ahead_ms = 0.0
+    for i in range(800):  # 10 s at 80 samples/s
+        device_us = i * 12_500
+        true_ns = host + device_us * 1000
+        late = 100_000_000 if 40 <= i < 80 else 1_000_000
+        stamp = mapper.stamp(true_ns + late, device_us)
+        worst_ahead_ms = max(worst_ahead_ms, (stamp - (true_ns + late)) / 1e6)
+    assert worst_ahead_ms <= 10.0, worst_ahead_ms  # 100 ms and more without the bound
+    assert abs(mapper.drift_ppm) <= 1000.0

@@ -1,0 +1,196 @@
+"""Benchmark of the stiffness_estimator node: update cost and force-to-pose latency.
+
+Per update (in this process, the node's own callbacks called on prepared messages, timed one
+by one): a forward update (an F1 sample in; pose and screw filled and published) and an inverse
+update (an IMU sample in; inferred F1, two contact wrenches, the measured rotation and the
+residual filled and published), beside a bare relay callback (one WrenchStamped copied into a
+PoseStamped and published) timed the same way. Goal: p99 <= 50 us per update.
+
+End to end (four processes): a feed publishes grasp force and F1 stamped at publication; the
+estimator (started as `ros2 run` would) and a bare rclpy relay both turn each F1 sample into a
+pose; this process takes receipt time less stamp for both. Goal: the estimator's p99 <= 3 ms.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import subprocess
+import sys
+import threading
+import time
+
+import common
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import Imu
+
+TARGET_UPDATE_P99_US = 50.0
+TARGET_LATENCY_P99_MS = 3.0
+CHILD = str(Path(__file__).with_name('estimator_child.py'))
+
+
+def percentiles(values: list[float]) -> dict:
+    """Return p50, p99 and the count."""
+    return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
+            'samples': len(values)}
+
+
+def update_cost(updates: int) -> dict:
+    """Time the node's forward and inverse updates and a bare relay callback, in us."""
+    from softgrip_ros.nodes.stiffness_estimator import StiffnessEstimatorNode
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = StiffnessEstimatorNode(context=context, cli_args=[
+        '--ros-args', '-r', '__node:=bench_estimator', '-r', 'grasp_force:=/cost/grasp',
+        '-r', 'external_force:=/cost/push', '-r', 'imu/data:=/cost/imu'])
+    relay_pub = node.create_publisher(PoseStamped, '/cost/relay', qos_profile_sensor_data)
+    relay_out = PoseStamped()
+
+    def relay(msg: WrenchStamped) -> None:
+        relay_out.header.stamp = msg.header.stamp
+        relay_out.pose.position.x = msg.wrench.force.x
+        relay_pub.publish(relay_out)
+
+    def stamped(msg, ns: int):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        return msg
+
+    grasp, push, imu = WrenchStamped(), WrenchStamped(), Imu()
+    grasp.wrench.force.x, push.wrench.force.x = 30.0, 5.0
+    node._on_grasp(stamped(grasp, time.time_ns()))
+    imu.orientation.w = 1.0
+    node._on_imu(stamped(imu, time.time_ns()))
+    ok, why = node.core.capture_reference(time.time_ns())
+    if not ok:
+        raise RuntimeError(f'no reference: {why}')
+    theta = [0.0, -0.005, 0.005]
+    x, y, z, w = Rotation.from_rotvec(theta).as_quat()
+    imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = x, y, z, w
+    times: dict[str, list[float]] = {'forward': [], 'inverse': [], 'relay': []}
+    clock = time.perf_counter_ns
+    step = node._inverse_period_ns
+    for i in range(updates):
+        now = time.time_ns()
+        stamped(push, now)
+        t0 = clock()
+        node.forward(push)
+        t1 = clock()
+        stamped(imu, node._last_inverse_ns + step)  # always due
+        t2 = clock()
+        node.inverse(imu)
+        t3 = clock()
+        relay(push)
+        t4 = clock()
+        if i >= updates // 10:  # warm-up left out
+            times['forward'].append((t1 - t0) / 1e3)
+            times['inverse'].append((t3 - t2) / 1e3)
+            times['relay'].append((t4 - t3) / 1e3)
+        if i % 50 == 0:
+            node._on_grasp(stamped(grasp, time.time_ns()))  # keeps the grasp fresh
+    published = dict(node.published)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    if published['inferred_external_force'] < updates or published['predicted_pose'] < updates:
+        raise RuntimeError(f'updates withheld during the benchmark: {published}')
+    return {name: percentiles(values) for name, values in times.items()}
+
+
+def latency(seconds: float, rate: float) -> dict:
+    """Run feed, estimator and relay for ``seconds`` and return force-to-pose latencies."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', '93')
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                      ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'])
+    latencies: dict[str, list[float]] = {'estimator': [], 'relay': []}
+    measuring = threading.Event()
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    listener = rclpy.create_node('latency_listener', context=context)
+
+    def receiver(name: str):
+        def on_message(msg: PoseStamped) -> None:
+            if measuring.is_set():
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                latencies[name].append((time.time_ns() - stamp) / 1e6)
+        return on_message
+
+    listener.create_subscription(PoseStamped, '/stiffness_estimator/predicted_pose',
+                                 receiver('estimator'), qos_profile_sensor_data)
+    listener.create_subscription(PoseStamped, '/bench_relay/pose', receiver('relay'),
+                                 qos_profile_sensor_data)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(listener)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    warm_up = 4.0
+    total = seconds + warm_up + 2.0
+    processes = [
+        subprocess.Popen([sys.executable, '-m', 'softgrip_ros.nodes.stiffness_estimator',
+                          '--ros-args', '-r', 'grasp_force:=/bench/grasp',
+                          '-r', 'external_force:=/bench/push', '--log-level', 'warn'], env=env),
+        subprocess.Popen([sys.executable, CHILD, 'relay', str(total + 2.0)], env=env),
+        subprocess.Popen([sys.executable, CHILD, 'feed', str(total), str(rate)], env=env)]
+    try:
+        time.sleep(warm_up)
+        measuring.set()
+        time.sleep(seconds)
+        measuring.clear()
+        processes[2].wait(timeout=60)
+        processes[1].wait(timeout=60)
+    finally:
+        processes[0].send_signal(2)
+        processes[0].wait(timeout=30)
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
+    executor.shutdown()
+    spinner.join(timeout=5)
+    listener.destroy_node()
+    rclpy.try_shutdown(context=context)
+    for name, values in latencies.items():
+        if not values:
+            raise RuntimeError(f'no {name} poses were received')
+    return {name: percentiles(values) for name, values in latencies.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the estimator benchmark and print its table; write JSON when asked."""
+    parser = common.parser(__doc__.splitlines()[0])
+    parser.add_argument('--updates', type=int, default=20000)
+    parser.add_argument('--seconds', type=float, default=15.0)
+    parser.add_argument('--rate', type=float, default=200.0)
+    args = parser.parse_args(argv)
+    cost = update_cost(args.updates)
+    lat = latency(args.seconds, args.rate)
+    worst = max(cost['forward']['p99'], cost['inverse']['p99'])
+    r = {'update_us': cost, 'latency_ms': lat,
+         'update_p99_ratio_to_relay': worst / cost['relay']['p99'],
+         'latency_p99_ratio_to_relay': lat['estimator']['p99'] / lat['relay']['p99'],
+         'meets_update_target': bool(worst <= TARGET_UPDATE_P99_US),
+         'meets_latency_target': bool(lat['estimator']['p99'] <= TARGET_LATENCY_P99_MS)}
+    print('stiffness_estimator: one update, including message conversion and publishing')
+    for name in ('forward', 'inverse', 'relay'):
+        c = cost[name]
+        label = 'bare relay' if name == 'relay' else f'{name} update'
+        print(f'{label:>15}: p50 {c["p50"]:.1f} us, p99 {c["p99"]:.1f} us '
+              f'({c["samples"]} updates)')
+    print(f'worst p99 / relay p99: {r["update_p99_ratio_to_relay"]:.2f}; target p99 <= '
+          f'{TARGET_UPDATE_P99_US:g} us: {common.verdict(r["meets_update_target"])}')
+    print(f'force sample stamp to pose at a subscriber in another process ({args.rate:g} Hz):')
+    for name in ('estimator', 'relay'):
+        c = lat[name]
+        print(f'{name:>15}: p50 {c["p50"]:.2f} ms, p99 {c["p99"]:.2f} ms ({c["samples"]} poses)')
+    print(f'estimator p99 / relay p99: {r["latency_p99_ratio_to_relay"]:.2f}; target p99 <= '
+          f'{TARGET_LATENCY_P99_MS:g} ms: {common.verdict(r["meets_latency_target"])}')
+    common.write_json(args.json, r)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""The node suite on the fake rig, as separate processes, without ROS launch.
+
+What ``ros2 run`` would start by hand, one process per node: the fake rig, the IMU driver
+(serial, over the rig's ``imu`` pty), both load-cell readers, both force controllers and,
+optionally, the stiffness estimator; each with its installed params file and its port pointed
+into the run directory. Pure Python (subprocess and signals): the processes talk over Fast
+DDS among themselves. Used by tests and benchmarks; each node's output goes to a log file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.resources import config_file
+
+#: Ports the fake rig makes, in the order it makes them; the last one marks it ready.
+PORTS = ('imu', 'load_cell_grasp', 'load_cell_push', 'motor_grasp', 'motor_push')
+ESTIMATOR_REMAPS = ('grasp_force:=/grasp_load_cell/force',
+                    'external_force:=/push_load_cell/force')
+
+
+@dataclass
+class NodeProcess:
+    """One node's process and where its output goes."""
+
+    name: str
+    argv: list[str]
+    log: Path
+    process: subprocess.Popen | None = None
+
+    def running(self) -> bool:
+        """Return whether the process is alive."""
+        return self.process is not None and self.process.poll() is None
+
+
+@dataclass
+class FakeSuite:
+    """Starts and stops the suite; see the module docstring.
+
+    ``nodes`` picks which of fake_rig, imu_driver, grasp_load_cell, push_load_cell,
+    grasp_force_controller, push_force_controller and stiffness_estimator run;
+    ``parameters`` adds ``-p name:=value`` arguments per node.
+    """
+
+    run_dir: Path
+    log_dir: Path
+    rig_file: Path | None = None
+    rig_name: str = 'fake_rig'
+    nodes: tuple[str, ...] = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
+                              'grasp_force_controller', 'push_force_controller')
+    parameters: dict[str, dict[str, str]] = field(default_factory=dict)
+    processes: dict[str, NodeProcess] = field(default_factory=dict)
+
+    def _argv(self, node: str) -> list[str]:
+        run = self.run_dir
+        rig = [f'rig_file:={self.rig_file}'] if self.rig_file else []
+        table: dict[str, tuple[str, str | None, list[str], list[str]]] = {
+            'fake_rig': ('fake_rig', None, [f'run_dir:={run}', *rig],
+                         [f'__node:={self.rig_name}']),
+            'imu_driver': ('imu_driver', 'imu_fake_rig.yaml',
+                           [f'port:={run / "imu"}', "calibration_file:=''",
+                            'calibrate_on_start:=true'], []),
+            'grasp_load_cell': ('load_cell', 'load_cells.yaml',
+                                [f'port:={run / "load_cell_grasp"}', "calibration_file:=''"],
+                                ['__node:=grasp_load_cell']),
+            'push_load_cell': ('load_cell', 'load_cells.yaml',
+                               [f'port:={run / "load_cell_push"}', "calibration_file:=''"],
+                               ['__node:=push_load_cell']),
+            'grasp_force_controller': ('force_controller', 'force_controllers.yaml',
+                                       [f'motor_port:={run / "motor_grasp"}'],
+                                       ['__node:=grasp_force_controller']),
+            'push_force_controller': ('force_controller', 'force_controllers.yaml',
+                                      [f'motor_port:={run / "motor_push"}'],
+                                      ['__node:=push_force_controller']),
+            'stiffness_estimator': ('stiffness_estimator', 'stiffness_estimator.yaml', rig,
+                                    list(ESTIMATOR_REMAPS)),
+        }
+        if node not in table:
+            raise SoftgripError(f'no node {node!r} in the suite (one of {", ".join(table)})')
+        module, params_file, params, remaps = table[node]
+        params = params + [f'{k}:={v}' for k, v in self.parameters.get(node, {}).items()]
+        argv = [sys.executable, '-m', f'softgrip_ros.nodes.{module}', '--ros-args']
+        if params_file:
+            argv += ['--params-file', str(config_file(params_file))]
+        for p in params:
+            argv += ['-p', p]
+        for r in remaps:
+            argv += ['-r', r]
+        return argv
+
+    def start(self, timeout: float = 60.0) -> None:
+        """Start the fake rig, wait for its ports, then start the rest."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        order = [n for n in self.nodes if n == 'fake_rig'] + [n for n in self.nodes
+                                                              if n != 'fake_rig']
+        for node in order:
+            entry = NodeProcess(node, self._argv(node), self.log_dir / f'{node}.log')
+            with open(entry.log, 'w') as log:
+                entry.process = subprocess.Popen(entry.argv, stdout=log,
+                                                 stderr=subprocess.STDOUT, env=dict(os.environ))
+            self.processes[node] = entry
+            if node == 'fake_rig':
+                self._wait_for_ports(timeout)
+
+    def _wait_for_ports(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not (self.run_dir / PORTS[-1]).exists():
+            rig = self.processes['fake_rig']
+            if not rig.running():
+                raise SoftgripError(f'the fake rig exited: {self.tail("fake_rig")}')
+            if time.monotonic() > deadline:
+                raise SoftgripError(f'the fake rig made no ports in {timeout:.0f} s')
+            time.sleep(0.05)
+
+    def tail(self, node: str, lines: int = 5) -> str:
+        """Return the last lines of a node's log, for error messages."""
+        entry = self.processes.get(node)
+        if entry is None or not entry.log.exists():
+            return ''
+        return ' | '.join(entry.log.read_text(errors='replace').splitlines()[-lines:])
+
+    def dead(self) -> list[str]:
+        """Return the nodes whose process has exited."""
+        return [name for name, entry in self.processes.items() if not entry.running()]
+
+    def stop(self, timeout: float = 20.0) -> dict[str, int | None]:
+        """SIGINT every node (the rig last), wait, SIGKILL stragglers; return exit codes."""
+        order = [n for n in self.processes if n != 'fake_rig'] + (
+            ['fake_rig'] if 'fake_rig' in self.processes else [])
+        for name in order:
+            entry = self.processes[name]
+            if entry.running():
+                entry.process.send_signal(signal.SIGINT)
+        codes: dict[str, int | None] = {}
+        deadline = time.monotonic() + timeout
+        for name in order:
+            process = self.processes[name].process
+            try:
+                codes[name] = process.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+                codes[name] = None
+        return codes
