@@ -26,6 +26,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.serialization import deserialize_message, serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 
@@ -52,14 +53,17 @@ def update_cost(updates: int) -> dict:
     relay_pub = node.create_publisher(PoseStamped, '/cost/relay', qos_profile_sensor_data)
     relay_out = PoseStamped()
 
-    def relay(msg: WrenchStamped) -> None:
+    def relay(data: bytes) -> None:
+        # A bare relay node's subscription hands it a message: deserialising is its cost.
+        msg = deserialize_message(data, WrenchStamped)
         relay_out.header.stamp = msg.header.stamp
         relay_out.pose.position.x = msg.wrench.force.x
         relay_pub.publish(relay_out)
 
-    def stamped(msg, ns: int):
+    def stamped(msg, ns: int) -> bytes:
+        # The node's subscriptions are raw: what it is given is the CDR bytes DDS delivers.
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-        return msg
+        return serialize_message(msg)
 
     grasp, push, imu = WrenchStamped(), WrenchStamped(), Imu()
     grasp.wrench.force.x, push.wrench.force.x = 30.0, 5.0
@@ -74,25 +78,26 @@ def update_cost(updates: int) -> dict:
     imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = x, y, z, w
     times: dict[str, list[float]] = {'forward': [], 'inverse': [], 'relay': []}
     clock = time.perf_counter_ns
-    step = node._inverse_period_ns
-    for i in range(updates):
+    batch = 500
+    for start in range(0, updates, batch):
+        # Serialised ahead of the timed calls, as DDS hands a raw subscription its bytes, and
+        # stamped now, so that none is stale when its turn comes (500 take about 50 ms).
+        node._on_grasp(stamped(grasp, time.time_ns()))
         now = time.time_ns()
-        stamped(push, now)
-        t0 = clock()
-        node.forward(push)
-        t1 = clock()
-        stamped(imu, node._last_inverse_ns + step)  # always due
-        t2 = clock()
-        node.inverse(imu)
-        t3 = clock()
-        relay(push)
-        t4 = clock()
-        if i >= updates // 10:  # warm-up left out
-            times['forward'].append((t1 - t0) / 1e3)
-            times['inverse'].append((t3 - t2) / 1e3)
-            times['relay'].append((t4 - t3) / 1e3)
-        if i % 50 == 0:
-            node._on_grasp(stamped(grasp, time.time_ns()))  # keeps the grasp fresh
+        inputs = [(stamped(push, now + i), stamped(imu, now + i)) for i in range(batch)]
+        for i, (push_data, imu_data) in enumerate(inputs, start):
+            node._last_inverse_ns = 0  # always due: every inverse call is a full update
+            t0 = clock()
+            node.forward(push_data)
+            t1 = clock()
+            node.inverse(imu_data)
+            t2 = clock()
+            relay(push_data)
+            t3 = clock()
+            if i >= updates // 10:  # warm-up left out
+                times['forward'].append((t1 - t0) / 1e3)
+                times['inverse'].append((t2 - t1) / 1e3)
+                times['relay'].append((t3 - t2) / 1e3)
     published = dict(node.published)
     node.destroy_node()
     rclpy.try_shutdown(context=context)

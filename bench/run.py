@@ -8,6 +8,7 @@ import sys
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import bench_estimator  # noqa: E402
 import bench_fake_rig  # noqa: E402
 import bench_force_controller  # noqa: E402
 import bench_imu  # noqa: E402
@@ -29,8 +30,10 @@ def main() -> int:
     print()
     status = status or bench_load_cell.main(['--json', str(results / 'load_cell.json')])
     print()
-    return status or bench_force_controller.main(
+    status = status or bench_force_controller.main(
         ['--json', str(results / 'force_controller.json')])
+    print()
+    return status or bench_estimator.main(['--json', str(results / 'estimator.json')])
 
 
 if __name__ == '__main__':

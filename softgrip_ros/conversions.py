@@ -6,8 +6,10 @@ tests call without a ROS context. Units are REP 103's SI throughout.
 
 from __future__ import annotations
 
+import struct
+
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 import numpy as np
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu, JointState, Temperature
@@ -116,57 +118,6 @@ def temperature(stamp_ns: int, celsius: float, frame_id: str, variance: float = 
                        variance=float(variance))
 
 
-def stamp_ns(header: Header) -> int:
-    """Return a header's stamp as nanoseconds."""
-    stamp = header.stamp
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def _set_stamp(header: Header, stamp_ns: int) -> None:
-    stamp = header.stamp
-    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-
-
-def fill_pose(msg: PoseStamped, stamp_ns: int, position: list[float],
-              quaternion: tuple[float, float, float, float]) -> PoseStamped:
-    """Write a position (m) and orientation (x, y, z, w) into a kept PoseStamped, like fill_imu."""
-    _set_stamp(msg.header, stamp_ns)
-    p, q = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = position
-    q.x, q.y, q.z, q.w = quaternion
-    return msg
-
-
-def fill_screw(msg: TwistStamped, stamp_ns: int, screw: list[float]) -> TwistStamped:
-    """Write a displacement screw [d; theta] (m, rad) into a kept TwistStamped.
-
-    geometry_msgs has no screw message; a twist has the same six slots (linear, angular), and
-    the topic's documentation says it is a displacement, not a velocity.
-    """
-    _set_stamp(msg.header, stamp_ns)
-    linear, angular = msg.twist.linear, msg.twist.angular
-    linear.x, linear.y, linear.z, angular.x, angular.y, angular.z = screw
-    return msg
-
-
-def fill_wrench(msg: WrenchStamped, stamp_ns: int, force: list[float],
-                torque: list[float]) -> WrenchStamped:
-    """Write a force (N) and torque (N*m) into a kept WrenchStamped."""
-    _set_stamp(msg.header, stamp_ns)
-    f, t = msg.wrench.force, msg.wrench.torque
-    f.x, f.y, f.z = force
-    t.x, t.y, t.z = torque
-    return msg
-
-
-def fill_vector3(msg: Vector3Stamped, stamp_ns: int, vector: list[float]) -> Vector3Stamped:
-    """Write a 3-vector into a kept Vector3Stamped."""
-    _set_stamp(msg.header, stamp_ns)
-    v = msg.vector
-    v.x, v.y, v.z = vector
-    return msg
-
-
 def labelled_matrix(matrix: FloatArray, row_label: str, column_label: str
                     ) -> Float64MultiArray:
     """Return a 2-D matrix row-major, its dimensions labelled (e.g. what rows and columns are)."""
@@ -175,3 +126,64 @@ def labelled_matrix(matrix: FloatArray, row_label: str, column_label: str
     msg.layout.dim = [MultiArrayDimension(label=row_label, size=rows, stride=rows * columns),
                       MultiArrayDimension(label=column_label, size=columns, stride=columns)]
     return msg
+
+
+# Fast paths for the estimator's streams ------------------------------------------------------
+# rclpy converts a message between Python and C field by field: about 17 us to publish a
+# PoseStamped here and more to take an Imu, against a few for the model's whole update. The
+# messages on the estimator's hot paths are a std_msgs/Header followed only by float64 fields,
+# whose CDR encoding (XCDR1, as Fast DDS writes it) is fixed: so they are packed and unpacked
+# with struct, and the tests hold every byte to rclpy.serialization's.
+
+_CDR_LE = b'\x00\x01\x00\x00'  # encapsulation: plain CDR, little-endian
+_CDR_BE = b'\x00\x00\x00\x00'
+
+
+def _doubles_offset(frame_length: int) -> int:
+    # After the encapsulation: sec, nanosec, the string's length (uint32), its bytes and NUL,
+    # then padding to the 8-byte alignment of a float64 (counted from after the encapsulation).
+    end = 12 + frame_length + 1
+    return (end + 7) // 8 * 8
+
+
+class StampedDoubles:
+    """Encodes one message type whose fields are a Header then ``count`` float64, to CDR bytes.
+
+    PoseStamped (7: position, orientation), TwistStamped and WrenchStamped (6) and
+    Vector3Stamped (3) are such types. ``encode`` returns what ``Publisher.publish`` takes as a
+    serialized message.
+    """
+
+    def __init__(self, frame_id: str, count: int) -> None:
+        frame = frame_id.encode('utf-8') + b'\x00'
+        pad = _doubles_offset(len(frame) - 1) - 12 - len(frame)
+        self._struct = struct.Struct(f'<iII{len(frame)}s{pad}x{count}d')
+        self._frame = frame
+        self.count = count
+
+    def encode(self, stamp_ns: int, values: list[float] | tuple[float, ...]) -> bytes:
+        """Return the message stamped at ``stamp_ns`` holding ``values``, CDR-encoded."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        return _CDR_LE + self._struct.pack(sec, nanosec, len(self._frame), self._frame, *values)
+
+
+def decode_stamped_doubles(data: bytes, count: int) -> tuple[int, tuple[float, ...]]:
+    """Return (stamp ns, the first ``count`` float64 after the Header) of a CDR message.
+
+    Works for any message that starts with a Header and then float64 fields: WrenchStamped's
+    force, Imu's orientation. Raises ValueError on bytes too short to hold them.
+    """
+    head = data[:4]
+    if head == _CDR_LE:
+        order = '<'
+    elif head == _CDR_BE:
+        order = '>'
+    else:
+        raise ValueError(f'not a plain CDR message (encapsulation {bytes(head)!r})')
+    try:
+        sec, nanosec, length = struct.unpack_from(order + 'iII', data, 4)
+        values = struct.unpack_from(f'{order}{count}d', data,
+                                    4 + _doubles_offset(max(length, 1) - 1))
+    except struct.error:
+        raise ValueError(f'a message of {len(data)} bytes is too short') from None
+    return sec * 1_000_000_000 + nanosec, values

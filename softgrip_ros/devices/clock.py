@@ -23,13 +23,14 @@ import numpy as np
 from softgrip_ros.errors import ConfigError
 
 TIME_MODULO = 1 << 32  # device time wraps here (about 71.6 minutes of microseconds)
-#: A microcontroller's crystal is off by well under this (typically 20-100 ppm); a fitted drift
-#: beyond it is host jitter (a loaded machine at start-up), not the device's clock: a line
-#: through two points 0.5 s apart, one of them 0.1 s late, says 0.2. An RC oscillator (the
-#: MPU6050's, +-1 % or so) needs a wider bound: ``max_drift``.
-MAX_DRIFT = 1.0e-3
+#: A microcontroller's clock is off by less than this: a crystal by 20-100 ppm, the ceramic
+#: resonator of an Arduino Uno or Pro Mini by up to about 0.5 %. A fitted drift beyond it is
+#: host jitter (a loaded machine at start-up), not the device's clock: a line through two
+#: points 0.5 s apart, one of them 0.1 s late, says 20 %. An RC oscillator (the MPU6050's
+#: sample clock) may need a wider bound: ``max_drift``.
+MAX_DRIFT = 6.0e-3
 #: Below this span of device time the envelope is too short to fit a drift to at all.
-MIN_DRIFT_SPAN_S = 1.0
+MIN_DRIFT_SPAN_S = 0.3
 
 
 class ArrivalClock:
@@ -130,7 +131,9 @@ class DeviceClockMapper:
         self._last_raw = device_time_us
         self._last_arrival_ns = arrival_ns
         self._observe(device_us, arrival_ns)
-        return self._map(device_us)
+        # No sample was taken after it arrived: a fit extrapolated past its points (a drift
+        # estimate still settling) is held to that.
+        return min(self._map(device_us), arrival_ns - self._latency_ns)
 
     def _observe(self, device_us: int, arrival_ns: int) -> None:
         t = (device_us - self._origin_us) * 1e-6

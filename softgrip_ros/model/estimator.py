@@ -165,13 +165,15 @@ def relative_rotvec(reference: tuple[float, float, float, float],
 
 
 def rig_with_overrides(rig: RigDescription, overrides: Mapping[str, Any],
-                       source: str = 'parameters') -> RigDescription:
+                       source: str = 'parameters',
+                       grasp_force: float | None = None) -> RigDescription:
     """Return the rig with some model values replaced, validated as a rig file would be.
 
     Keys: ``fingertips.<name>.<key>`` for the keys in FINGERTIP_KEYS and
     ``contact_model.<key>`` for CONTACT_MODEL_KEYS. A bad value raises ConfigError with the
     reason (``fingertips[0].diameter: must be a number > 0, got -0.02``), and a model the
-    values make singular is refused too, so the caller's rig stays in force.
+    values make singular (at the rig's grasp force, and at ``grasp_force`` when given: the one
+    in use) is refused too, so the caller's rig stays in force.
     """
     raw = copy.deepcopy(dict(rig.raw))
     tips = {str(tip.get('name', f'fingertip{i}')): tip
@@ -188,7 +190,9 @@ def rig_with_overrides(rig: RigDescription, overrides: Mapping[str, Any],
             raise ConfigError(f'{key}: not a model value that can be changed at run time')
     new = parse_rig(raw, source)
     try:
-        new.grasp_model().stiffness(new.grasp_force)
+        model = new.grasp_model()
+        for force in {new.grasp_force, grasp_force or new.grasp_force}:
+            model.stiffness(force)
     except UnobservableError as exc:
         raise ConfigError(f'{source}: {exc}') from None
     return new
@@ -326,16 +330,16 @@ class StiffnessEstimator:
         if (external is not None and self._fresh(external, stamp_ns)
                 and abs(external[1]) > s.reference_max_external):
             return
-        if self.capture_reference(now_ns)[0]:
-            self._armed = False
+        self.capture_reference(now_ns)
 
     def capture_reference(self, now_ns: int) -> tuple[bool, str]:
         """Take the latest orientation as the reference pose; return (done, message)."""
         s = self.settings
         orientation, grasp = self.orientation, self.grasp
-        if orientation is None or now_ns - orientation[0] > s.stale_timeout * 1e9:
+        limit = s.stale_timeout * 1e9
+        if orientation is None or abs(now_ns - orientation[0]) > limit:
             return False, 'no recent IMU orientation'
-        if grasp is None or now_ns - grasp[0] > s.stale_timeout * 1e9:
+        if grasp is None or abs(now_ns - grasp[0]) > limit:
             return False, 'no recent grasp force'
         if grasp[1] < s.min_grasp:
             return False, f'no grasp: {grasp[1]:.2f} N is below min_grasp {s.min_grasp:g} N'
@@ -344,6 +348,7 @@ class StiffnessEstimator:
         self.reference_grasp = grasp[1]
         self.references += 1
         self._window.clear()
+        self._armed = False  # once per grasp, whoever captured it
         return True, f'reference captured at a grasp force of {grasp[1]:.2f} N'
 
     def on_external(self, stamp_ns: int, force: float, now_ns: int) -> Prediction | None:
@@ -407,7 +412,8 @@ class StiffnessEstimator:
                     for base, per in zip(grasp.contact_base, grasp.contact_per_newton)]
         prediction = self.prediction
         residual = None
-        if prediction is not None and self._fresh(self.external, stamp_ns):
+        if (prediction is not None
+                and abs(stamp_ns - prediction.stamp_ns) <= self.settings.stale_timeout * 1e9):
             p = prediction.displacement
             residual = [t0 - p[3], t1 - p[4], t2 - p[5]]
         return Inference(stamp_ns, magnitude, [magnitude * u for u in self._direction],

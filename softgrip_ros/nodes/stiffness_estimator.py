@@ -30,7 +30,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Float64, Float64MultiArray, Header
+from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from softgrip_ros import conversions
@@ -94,14 +94,12 @@ class StiffnessEstimatorNode(Node):
         self._condition_pub = self.create_publisher(Float64, '~/condition', LATCHED)
         self._reference_pub = self.create_publisher(PoseStamped, '~/reference', LATCHED)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # Kept messages, filled per update: building one costs more than the model's update.
-        self._pose_msg = PoseStamped(header=Header(frame_id=reference_frame))
-        self._screw_msg = TwistStamped(header=Header(frame_id=reference_frame))
-        self._force_msg = WrenchStamped(header=Header(frame_id=frame))
-        self._contact_msgs = [WrenchStamped(header=Header(frame_id=frame))
-                              for _ in self.core.fingertip_names]
-        self._rotation_msg = Vector3Stamped(header=Header(frame_id=reference_frame))
-        self._residual_msg = Vector3Stamped(header=Header(frame_id=reference_frame))
+        # The streams go out as CDR bytes packed here (conversions.StampedDoubles): rclpy's
+        # own conversion of a message costs more than the model's whole update.
+        self._pose_out = conversions.StampedDoubles(reference_frame, 7)
+        self._screw_out = conversions.StampedDoubles(reference_frame, 6)
+        self._wrench_out = conversions.StampedDoubles(frame, 6)
+        self._vector_out = conversions.StampedDoubles(reference_frame, 3)
 
         self.received = dict.fromkeys(INPUTS, 0)
         self.published = {'predicted_pose': 0, 'inferred_external_force': 0}
@@ -116,9 +114,12 @@ class StiffnessEstimatorNode(Node):
         self._last_internal_error = ''
         self._published_build = None
 
-        self.create_subscription(WrenchStamped, 'grasp_force', self._on_grasp, sensor)
-        self.create_subscription(WrenchStamped, 'external_force', self._on_external, sensor)
-        self.create_subscription(Imu, 'imu/data', self._on_imu, sensor)
+        # Taken raw, as CDR bytes, for the same reason: only the stamp and a few numbers of
+        # each message are used (conversions.decode_stamped_doubles).
+        self.create_subscription(WrenchStamped, 'grasp_force', self._on_grasp, sensor, raw=True)
+        self.create_subscription(WrenchStamped, 'external_force', self._on_external, sensor,
+                                 raw=True)
+        self.create_subscription(Imu, 'imu/data', self._on_imu, sensor, raw=True)
         self.create_service(Trigger, '~/capture_reference', self._capture_service)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -184,8 +185,7 @@ class StiffnessEstimatorNode(Node):
         # The model values the rig file holds, as parameters a user may change at run time.
         # Their ranges are wide on purpose: the rig validator gives the reason for a bad one.
         self._model_names: list[str] = []
-        for tip in rig.fingertips:
-            raw = next(t for t in rig.raw['fingertips'] if t.get('name', tip.name) == tip.name)
+        for tip, raw in zip(rig.fingertips, rig.raw['fingertips']):  # the file's order
             values = {'diameter': tip.diameter, 'thickness': tip.geometry.thickness,
                       'youngs_modulus': float(raw['youngs_modulus']),
                       'poisson_ratio': float(raw['poisson_ratio'])}
@@ -210,8 +210,10 @@ class StiffnessEstimatorNode(Node):
         return values
 
     def _rig_from(self, values: dict[str, object]) -> RigDescription:
+        build = getattr(self, 'core', None) and self.core.build
         return rig_with_overrides(self.base_rig, values,
-                                  f'{self.get_name()}: model parameters on {self.rig_file}')
+                                  f'{self.get_name()}: model parameters on {self.rig_file}',
+                                  build.grasp_force if build else None)
 
     def _settings_from(self, values: dict[str, object]) -> EstimatorSettings:
         return EstimatorSettings(**{name: values[name] for name in SETTING_NAMES}).check()
@@ -258,53 +260,51 @@ class StiffnessEstimatorNode(Node):
             self._last_internal_error = f'{what}: {type(exc).__name__}: {exc}'
             self.get_logger().error(self._last_internal_error, throttle_duration_sec=5.0)
 
-    def _component(self, msg: WrenchStamped, which: int) -> float:
-        f = msg.wrench.force
-        return self._signs[which] * (f.x, f.y, f.z)[self._axes[which]]
+    def _force(self, data: bytes, which: int) -> tuple[int, float]:
+        stamp, force = conversions.decode_stamped_doubles(data, 3)
+        return stamp, self._signs[which] * force[self._axes[which]]
 
-    def _on_grasp(self, msg: WrenchStamped) -> None:
+    def _on_grasp(self, data: bytes) -> None:
         self.received['grasp_force'] += 1
         self._arrived['grasp_force'] = time.monotonic()
-        self._guarded('grasp force update', self._grasp_update, msg)
+        self._guarded('grasp force update', self._grasp_update, data)
 
-    def _grasp_update(self, msg: WrenchStamped) -> None:
-        stamp = conversions.stamp_ns(msg.header)
+    def _grasp_update(self, data: bytes) -> None:
+        stamp, force = self._force(data, 0)
         captured = self.core.references
         now = self._now()
         self._delay_ns['grasp_force'] = now - stamp
-        if self.core.on_grasp(stamp, self._component(msg, 0), now):
+        if self.core.on_grasp(stamp, force, now):
             self._publish_stiffness()
         if self.core.references != captured:
             self._reference_captured('automatically')
 
-    def _on_external(self, msg: WrenchStamped) -> None:
+    def _on_external(self, data: bytes) -> None:
         self.received['external_force'] += 1
         self._arrived['external_force'] = time.monotonic()
-        self._guarded('forward update', self.forward, msg)
+        self._guarded('forward update', self.forward, data)
 
-    def forward(self, msg: WrenchStamped) -> None:
-        """One forward update: an F1 sample in, the predicted pose and screw out."""
-        stamp, now = conversions.stamp_ns(msg.header), self._now()
+    def forward(self, data: bytes) -> None:
+        """One forward update: an F1 sample (WrenchStamped, CDR) in, pose and screw out."""
+        stamp, force = self._force(data, 1)
+        now = self._now()
         self._delay_ns['external_force'] = now - stamp
-        prediction = self.core.on_external(stamp, self._component(msg, 1), now)
+        prediction = self.core.on_external(stamp, force, now)
         if prediction is None:
             return
-        d, stamp = prediction.displacement, prediction.stamp_ns
-        self._pose_pub.publish(conversions.fill_pose(self._pose_msg, stamp, d[:3],
-                                                     prediction.quaternion))
-        self._screw_pub.publish(conversions.fill_screw(self._screw_msg, stamp, d))
+        d = prediction.displacement
+        self._pose_pub.publish(self._pose_out.encode(stamp, (*d[:3], *prediction.quaternion)))
+        self._screw_pub.publish(self._screw_out.encode(stamp, d))
         self.published['predicted_pose'] += 1
 
-    def _on_imu(self, msg: Imu) -> None:
+    def _on_imu(self, data: bytes) -> None:
         self.received['imu'] += 1
         self._arrived['imu'] = time.monotonic()
-        self._guarded('inverse update', self.inverse, msg)
+        self._guarded('inverse update', self.inverse, data)
 
-    def inverse(self, msg: Imu) -> None:
-        """One IMU sample: an inverse update when one is due, else only the orientation kept."""
-        stamp = conversions.stamp_ns(msg.header)
-        q = msg.orientation
-        quaternion = (q.x, q.y, q.z, q.w)
+    def inverse(self, data: bytes) -> None:
+        """One IMU sample (Imu, CDR): an inverse update when one is due, else kept for later."""
+        stamp, quaternion = conversions.decode_stamped_doubles(data, 4)
         if 0 <= stamp - self._last_inverse_ns < self._inverse_period_ns:
             self.core.offer_orientation(stamp, quaternion)
             return
@@ -315,16 +315,14 @@ class StiffnessEstimatorNode(Node):
         inference = self.core.on_orientation(stamp, quaternion, now)
         if inference is None:
             return
-        self._force_pub.publish(conversions.fill_wrench(self._force_msg, stamp, inference.force,
-                                                        inference.moment))
-        for pub, message, wrench in zip(self._contact_pubs, self._contact_msgs,
-                                        inference.contact_wrenches):
-            pub.publish(conversions.fill_wrench(message, stamp, wrench[:3], wrench[3:]))
-        self._rotation_pub.publish(conversions.fill_vector3(self._rotation_msg, stamp,
-                                                            inference.rotation))
+        wrench = self._wrench_out.encode
+        self._force_pub.publish(wrench(stamp, (*inference.force, *inference.moment)))
+        for pub, contact in zip(self._contact_pubs, inference.contact_wrenches):
+            pub.publish(wrench(stamp, contact))
+        vector = self._vector_out.encode
+        self._rotation_pub.publish(vector(stamp, inference.rotation))
         if inference.residual is not None:
-            self._residual_pub.publish(conversions.fill_vector3(self._residual_msg, stamp,
-                                                                inference.residual))
+            self._residual_pub.publish(vector(stamp, inference.residual))
         self.published['inferred_external_force'] += 1
 
     # Reference and stiffness -------------------------------------------------------------------
@@ -338,9 +336,8 @@ class StiffnessEstimatorNode(Node):
 
     def _reference_captured(self, how: str) -> None:
         core = self.core
-        self._reference_pub.publish(conversions.fill_pose(
-            PoseStamped(header=Header(frame_id=self._p['frame_id'])), core.reference_stamp_ns,
-            [0.0, 0.0, 0.0], core.reference))
+        self._reference_pub.publish(conversions.StampedDoubles(self._p['frame_id'], 7).encode(
+            core.reference_stamp_ns, (0.0, 0.0, 0.0, *core.reference)))
         self.get_logger().info(f'reference pose captured {how} at a grasp force of '
                                f'{core.reference_grasp:.2f} N')
 

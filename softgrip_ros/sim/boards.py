@@ -58,6 +58,9 @@ class _Board:
         self.rng = np.random.default_rng(seed)
         self._seq = 0
         self._boot_offset_us = boot_offset_us
+        #: Seconds of simulation a stalled fake rig skipped: a real board's clock runs on
+        #: through a host's stall, so its micros() keep the wall clock's pace.
+        self.skipped_s = 0.0
         self._output = bytearray()
         self._next_heartbeat = 0.0
         self._flip_next = False
@@ -66,7 +69,7 @@ class _Board:
 
     def device_time_us(self, t: float) -> int:
         """Return the board's micros() at simulation time ``t``."""
-        return (round(t * 1e6) + self._boot_offset_us) % protocol.TIME_MODULO
+        return (round((t + self.skipped_s) * 1e6) + self._boot_offset_us) % protocol.TIME_MODULO
 
     def send(self, message: protocol.Message, t: float) -> None:
         """Queue one frame, applying any fault injected for it."""

@@ -228,6 +228,8 @@ class FakeRig:
                 self.overruns += skipped
                 self.skipped_seconds += skipped * dt
                 start += skipped * dt
+                for board, _ in self._boards:
+                    board.skipped_s = self.skipped_seconds
             self.flush_automatically = False
             while self.time + dt <= time.monotonic() - start:
                 self.step()

@@ -80,8 +80,8 @@ def test_out_of_range_device_times_are_refused():
 def test_a_loaded_start_up_does_not_stamp_samples_in_the_future():
     # The first half-second's samples arrive fast, the next one's 0.1 s late (a machine busy
     # starting processes): a line through the two would say 20 % drift and stamp everything
-    # after it far in the future. The drift is held to what a device clock can do, so a stamp
-    # is ahead of its arrival by at most that drift over the fit's window (1e-3 x 10 s).
+    # after it far in the future. The drift is held to what a device clock can do, and no
+    # stamp is after its sample's arrival.
     mapper = DeviceClockMapper()
     host = 1_700_000_000_000_000_000
     worst_ahead_ms = 0.0
@@ -91,5 +91,5 @@ def test_a_loaded_start_up_does_not_stamp_samples_in_the_future():
         late = 100_000_000 if 40 <= i < 80 else 1_000_000
         stamp = mapper.stamp(true_ns + late, device_us)
         worst_ahead_ms = max(worst_ahead_ms, (stamp - (true_ns + late)) / 1e6)
-    assert worst_ahead_ms <= 10.0, worst_ahead_ms  # 100 ms and more without the bound
-    assert abs(mapper.drift_ppm) <= 1000.0
+    assert worst_ahead_ms <= 0.0, worst_ahead_ms  # 280 ms without the bounds
+    assert abs(mapper.drift_ppm) <= 6000.0

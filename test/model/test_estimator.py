@@ -262,3 +262,11 @@ def test_a_model_change_rebuilds_with_the_new_values(rig):
 def test_bad_settings_are_refused():
     with pytest.raises(ConfigError, match='stale_timeout must be a finite number > 0'):
         EstimatorSettings(stale_timeout=math.nan).check()
+
+
+def test_a_capture_on_request_is_the_grasps_reference_too(rig):
+    est = StiffnessEstimator(rig, EstimatorSettings(steady_time=1.0))
+    t = feed_grasp(est, T0, 0.5, 30.0)
+    assert est.capture_reference(t)[0]
+    feed_grasp(est, t, 2.0, 30.0)  # steady for 2 s more: no automatic capture over it
+    assert est.references == 1

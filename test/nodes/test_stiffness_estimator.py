@@ -387,3 +387,23 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
             node.destroy_node()
         codes = suite.stop()
     assert all(code == 0 for code in codes.values()), codes
+
+
+def test_unnamed_fingertips_keep_their_own_materials(ros, tmp_path):
+    import yaml
+
+    raw = yaml.safe_load(RIG.read_text())
+    for tip in raw['fingertips']:
+        del tip['name']
+    raw['fingertips'][1]['youngs_modulus'] = 0.3e6
+    rig_file = tmp_path / 'rig.yaml'
+    rig_file.write_text(yaml.safe_dump(raw))
+    node = StiffnessEstimatorNode(context=ros, parameter_overrides=[
+        Parameter('rig_file', value=str(rig_file))])
+    try:
+        assert node.get_parameter('fingertips.fingertip0.youngs_modulus').value == 1.0e6
+        assert node.get_parameter('fingertips.fingertip1.youngs_modulus').value == 0.3e6
+        assert [tip.geometry.fingertip.youngs_modulus for tip in node.core.rig.fingertips] == [
+            1.0e6, 0.3e6]
+    finally:
+        node.destroy_node()

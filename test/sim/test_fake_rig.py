@@ -147,3 +147,35 @@ def test_the_ideal_imu_reading_is_rigid_body_kinematics_in_sensor_axes(tmp_path)
     # Small-angle frame change: agreement to second order in the 4 mrad tilt.
     np.testing.assert_allclose(truth.specific_force, to_sensor @ world, atol=2e-4)
     np.testing.assert_allclose(truth.angular_rate, to_sensor @ omega, atol=1e-5)
+
+
+def test_a_stalled_rig_skips_steps_but_its_boards_clocks_keep_the_wall_clocks_pace(rig):
+    import threading
+    import time
+
+    fake, hosts = rig
+    stop = threading.Event()
+    stalled = []
+
+    def on_step():
+        if fake.time > 0.2 and not stalled:
+            # The machine is busy: the rig's next wake is 0.4 s late, and it skips what it
+            # missed. (A stall inside a burst is caught up instead; one between is skipped.)
+            stalled.append(fake.wake_period)
+            fake.wake_period = 0.4
+            threading.Timer(0.1, lambda: setattr(fake, 'wake_period', stalled[0])).start()
+        if fake.time > 0.5:
+            stop.set()
+
+    started = time.monotonic()
+    fake.run_realtime(stop, on_step)
+    wall = time.monotonic() - started
+    for host in hosts.values():
+        host.poll()
+    assert fake.skipped_seconds == pytest.approx(0.4, abs=0.1)
+    cells = hosts['load_cell_grasp'].of(protocol.LoadCellRaw)
+    board = fake.load_cell_boards[0]
+    newest_us = (cells[-1].device_time_us - board._boot_offset_us) % protocol.TIME_MODULO
+    # Device time spans the wall-clock time, stall included, not only the simulated time.
+    assert newest_us / 1e6 == pytest.approx(wall, abs=0.05)
+    assert newest_us / 1e6 > fake.time + 0.3
