@@ -13,18 +13,15 @@ pose; this process takes receipt time less stamp for both. Goal: the estimator's
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 import subprocess
 import sys
-import threading
 import time
 
 import common
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 import numpy as np
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message, serialize_message
 from scipy.spatial.transform import Rotation
@@ -142,31 +139,11 @@ def timed_pass(node, relay, stamped, messages, updates: int) -> dict[str, list[f
 
 def latency(seconds: float, rate: float) -> dict:
     """Run feed, estimator and relay for ``seconds`` and return force-to-pose latencies."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', '93')
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                      ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'])
-    latencies: dict[str, list[float]] = {'estimator': [], 'relay': []}
-    measuring = threading.Event()
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    listener = rclpy.create_node('latency_listener', context=context)
-
-    def receiver(name: str):
-        def on_message(msg: PoseStamped) -> None:
-            if measuring.is_set():
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                latencies[name].append((time.time_ns() - stamp) / 1e6)
-        return on_message
-
-    listener.create_subscription(PoseStamped, '/stiffness_estimator/predicted_pose',
-                                 receiver('estimator'), qos_profile_sensor_data)
-    listener.create_subscription(PoseStamped, '/bench_relay/pose', receiver('relay'),
-                                 qos_profile_sensor_data)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(listener)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    env = common.local_ros('93')
+    listener = common.LatencyListener()
+    listener.add('estimator', PoseStamped, '/stiffness_estimator/predicted_pose',
+                 qos_profile_sensor_data)
+    listener.add('relay', PoseStamped, '/bench_relay/pose', qos_profile_sensor_data)
     warm_up = 4.0
     total = seconds + warm_up + 2.0
     processes = [
@@ -177,9 +154,9 @@ def latency(seconds: float, rate: float) -> dict:
         subprocess.Popen([sys.executable, CHILD, 'feed', str(total), str(rate)], env=env)]
     try:
         time.sleep(warm_up)
-        measuring.set()
+        listener.measuring.set()
         time.sleep(seconds)
-        measuring.clear()
+        listener.measuring.clear()
         processes[2].wait(timeout=60)
         processes[1].wait(timeout=60)
     finally:
@@ -188,14 +165,7 @@ def latency(seconds: float, rate: float) -> dict:
         for process in processes:
             if process.poll() is None:
                 process.kill()
-    executor.shutdown()
-    spinner.join(timeout=5)
-    listener.destroy_node()
-    rclpy.try_shutdown(context=context)
-    for name, values in latencies.items():
-        if not values:
-            raise RuntimeError(f'no {name} poses were received')
-    return {name: percentiles(values) for name, values in latencies.items()}
+    return {name: percentiles(values) for name, values in listener.close().items()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 import subprocess
 import sys
@@ -75,10 +74,7 @@ def stamp_errors(report: dict, received: list) -> np.ndarray:
 
 def run(repetitions: int, seconds: float) -> dict:
     """Measure both sides ``repetitions`` times each, alternately."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', '91')
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                      ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'])
+    env = common.local_ros('91')
     cost = {'bare': [], 'driver': []}
     shares, errors, matched = [], [], []
     for _ in range(repetitions):

@@ -11,19 +11,15 @@ the bare publisher's).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 import common
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 TARGET_EXTRA_P99_MS = 2.0
@@ -32,29 +28,11 @@ CHILD = str(Path(__file__).with_name('load_cell_child.py'))
 
 def run(seconds: float) -> dict:
     """Run the three processes for ``seconds`` of measurement and return the latencies."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', '92')
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                      ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'])
-    latencies: dict[str, list[float]] = {'node': [], 'bare': []}
-    measuring = threading.Event()
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    listener = rclpy.create_node('latency_listener', context=context)
-
-    def receiver(name: str):
-        def on_message(msg: WrenchStamped) -> None:
-            if measuring.is_set():
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                latencies[name].append((time.time_ns() - stamp) / 1e6)
-        return on_message
+    env = common.local_ros('92')
+    listener = common.LatencyListener()
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-    listener.create_subscription(WrenchStamped, 'load_cell/force', receiver('node'), qos)
-    listener.create_subscription(WrenchStamped, 'bare_load_cell/force', receiver('bare'), qos)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(listener)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    listener.add('node', WrenchStamped, 'load_cell/force', qos)
+    listener.add('bare', WrenchStamped, 'bare_load_cell/force', qos)
     warm_up = 3.0  # discovery, and the clock mappers' first envelope buckets
     with tempfile.TemporaryDirectory() as run_dir:
         processes = [subprocess.Popen([sys.executable, CHILD, 'rig', run_dir,
@@ -68,20 +46,14 @@ def run(seconds: float) -> dict:
                  str(seconds + warm_up + 2.0)], env=env))
         try:
             time.sleep(warm_up)
-            measuring.set()
+            listener.measuring.set()
             time.sleep(seconds)
-            measuring.clear()
+            listener.measuring.clear()
         finally:
             for process in processes:
                 process.wait(timeout=60)
-    executor.shutdown()
-    spinner.join(timeout=5)
-    listener.destroy_node()
-    rclpy.try_shutdown(context=context)
     out = {}
-    for name, values in latencies.items():
-        if not values:
-            raise RuntimeError(f'no {name} messages were received')
+    for name, values in listener.close().items():
         out[name] = {'p50_ms': float(np.percentile(values, 50)),
                      'p99_ms': float(np.percentile(values, 99)), 'samples': len(values)}
     extra = out['node']['p99_ms'] - out['bare']['p99_ms']

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
+import threading
+import time
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -24,3 +27,61 @@ def write_json(path: Path | None, results: dict) -> None:
 def verdict(met: bool) -> str:
     """Return the printed verdict of a target."""
     return 'yes' if met else 'NO'
+
+
+def local_ros(default_domain: str) -> dict[str, str]:
+    """Keep discovery on this machine in a domain of the benchmark's own; return children's env.
+
+    Set in this process too, before it creates a context, so parent and children meet.
+    """
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', default_domain)
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                      ROS_DOMAIN_ID=env['ROS_DOMAIN_ID'])
+    return env
+
+
+class LatencyListener:
+    """Receives stamped messages from other processes and keeps receipt less stamp (ms).
+
+    Spins a context of its own in a thread; only messages received while ``measuring`` is set
+    count. ``add(label, type, topic, qos)`` subscribes one series.
+    """
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.latencies: dict[str, list[float]] = {}
+        self.measuring = threading.Event()
+        self._context = rclpy.context.Context()
+        rclpy.init(context=self._context)
+        self._node = rclpy.create_node('latency_listener', context=self._context)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self._node)
+        self._spinner = threading.Thread(target=self._executor.spin, daemon=True)
+        self._spinner.start()
+
+    def add(self, label: str, msg_type, topic: str, qos) -> None:
+        """Record the latency of every ``topic`` message under ``label``."""
+        series = self.latencies.setdefault(label, [])
+
+        def on_message(msg) -> None:
+            if self.measuring.is_set():
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                series.append((time.time_ns() - stamp) / 1e6)
+
+        self._node.create_subscription(msg_type, topic, on_message, qos)
+
+    def close(self) -> dict[str, list[float]]:
+        """Stop spinning, release the context and return the latencies; none is an error."""
+        import rclpy
+
+        self._executor.shutdown()
+        self._spinner.join(timeout=5)
+        self._node.destroy_node()
+        rclpy.try_shutdown(context=self._context)
+        for label, values in self.latencies.items():
+            if not values:
+                raise RuntimeError(f'no {label} messages were received')
+        return self.latencies

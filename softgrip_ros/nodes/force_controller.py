@@ -262,6 +262,11 @@ class ForceControllerNode(Node):
                 if self.link.state is not LinkState.CONNECTED:
                     response.success = False
                     response.message = f'the motor link is down: {self.link.stats.last_error}'
+                elif self._sample is None:
+                    # Enabling would only trip on the first step: say why, stay disabled.
+                    response.success = False
+                    response.message = (f'no force sample yet on {self._p["force_topic"]}: is '
+                                        'its load cell running?')
                 else:
                     response.success, response.message = self.loop.enable()
         self.get_logger().info(f'enable {request.data}: {response.message}')

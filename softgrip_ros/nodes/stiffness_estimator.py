@@ -116,6 +116,9 @@ class StiffnessEstimatorNode(Node):
 
         # Taken raw, as CDR bytes, for the same reason: only the stamp and a few numbers of
         # each message are used (conversions.decode_stamped_doubles).
+        self._on_grasp = self._taker('grasp_force', 'grasp force update', self._grasp_update)
+        self._on_external = self._taker('external_force', 'forward update', self.forward)
+        self._on_imu = self._taker('imu', 'inverse update', self.inverse)
         self.create_subscription(WrenchStamped, 'grasp_force', self._on_grasp, sensor, raw=True)
         self.create_subscription(WrenchStamped, 'external_force', self._on_external, sensor,
                                  raw=True)
@@ -251,23 +254,25 @@ class StiffnessEstimatorNode(Node):
 
     # Inputs ------------------------------------------------------------------------------------
 
-    def _guarded(self, what: str, handler, msg) -> None:
-        # A bug in an update must not end the node: count it, say it, and go on.
-        try:
-            handler(msg)
-        except Exception as exc:  # noqa: BLE001 - reported in diagnostics, node lives on
-            self.internal_errors += 1
-            self._last_internal_error = f'{what}: {type(exc).__name__}: {exc}'
-            self.get_logger().error(self._last_internal_error, throttle_duration_sec=5.0)
+    def _taker(self, name: str, what: str, handler):
+        """Return a subscription callback that counts ``name``'s samples and runs ``handler``."""
+        received, arrived = self.received, self._arrived
+
+        def take(data: bytes) -> None:
+            received[name] += 1
+            arrived[name] = time.monotonic()
+            # A bug in an update must not end the node: count it, say it, and go on.
+            try:
+                handler(data)
+            except Exception as exc:  # noqa: BLE001 - reported in diagnostics, node lives on
+                self.internal_errors += 1
+                self._last_internal_error = f'{what}: {type(exc).__name__}: {exc}'
+                self.get_logger().error(self._last_internal_error, throttle_duration_sec=5.0)
+        return take
 
     def _force(self, data: bytes, which: int) -> tuple[int, float]:
         stamp, force = conversions.decode_stamped_doubles(data, 3)
         return stamp, self._signs[which] * force[self._axes[which]]
-
-    def _on_grasp(self, data: bytes) -> None:
-        self.received['grasp_force'] += 1
-        self._arrived['grasp_force'] = time.monotonic()
-        self._guarded('grasp force update', self._grasp_update, data)
 
     def _grasp_update(self, data: bytes) -> None:
         stamp, force = self._force(data, 0)
@@ -278,11 +283,6 @@ class StiffnessEstimatorNode(Node):
             self._publish_stiffness()
         if self.core.references != captured:
             self._reference_captured('automatically')
-
-    def _on_external(self, data: bytes) -> None:
-        self.received['external_force'] += 1
-        self._arrived['external_force'] = time.monotonic()
-        self._guarded('forward update', self.forward, data)
 
     def forward(self, data: bytes) -> None:
         """One forward update: an F1 sample (WrenchStamped, CDR) in, pose and screw out."""
@@ -296,11 +296,6 @@ class StiffnessEstimatorNode(Node):
         self._pose_pub.publish(self._pose_out.encode(stamp, (*d[:3], *prediction.quaternion)))
         self._screw_pub.publish(self._screw_out.encode(stamp, d))
         self.published['predicted_pose'] += 1
-
-    def _on_imu(self, data: bytes) -> None:
-        self.received['imu'] += 1
-        self._arrived['imu'] = time.monotonic()
-        self._guarded('inverse update', self.inverse, data)
 
     def inverse(self, data: bytes) -> None:
         """One IMU sample (Imu, CDR): an inverse update when one is due, else kept for later."""

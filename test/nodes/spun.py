@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
@@ -61,3 +62,27 @@ class Spun:
         self.thread.join(timeout=5)
         self.node.destroy_node()
         self.probe.destroy_node()
+
+
+def enable(probe, service: str, timeout: float = 30.0) -> list[str]:
+    """Call a force controller's ~/enable until it succeeds; return every answer's message.
+
+    A controller refuses until it has had a force sample, which on a busy machine can take a
+    while after its load cell starts. Fails the test if it never succeeds.
+    """
+    from std_srvs.srv import SetBool
+
+    client = probe.create_client(SetBool, service)
+    assert client.wait_for_service(timeout_sec=timeout)
+    answers: list[str] = []
+
+    def enabled() -> bool:
+        future = client.call_async(SetBool.Request(data=True))
+        assert wait_for(future.done)
+        answers.append(future.result().message)
+        if not future.result().success:
+            time.sleep(0.2)
+        return future.result().success
+
+    assert wait_for(enabled, timeout), answers
+    return answers

@@ -21,7 +21,7 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from spun import Spun
+from spun import Spun, enable
 from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool
 from waiting import wait_for
@@ -120,7 +120,8 @@ class Controller(Spun):
         return future.result()
 
     def running_at(self, setpoint: float) -> None:
-        assert wait_for(lambda: self.node.link.state.value == 'connected')
+        assert wait_for(lambda: self.node.link.state.value == 'connected'
+                        and self.node._sample is not None)
         assert self.node.set_parameters([Parameter('setpoint', value=setpoint)])[0].successful
         assert self.enable().success
         assert wait_for(lambda: any(c.armed and c.drive > 0.0 for c in self.motor.commands))
@@ -154,6 +155,18 @@ def test_commands_are_zero_and_unarmed_until_enabled_then_within_limits(controll
     drives = [m.drive for m in c.motor.commands[start:]]
     assert max(drives) <= 20.0 / 60.0 + 1e-6 and max(drives) > 0.3  # saturated at 20 N
     assert all(math.isfinite(d) for d in drives)
+
+
+def test_enabling_before_any_force_sample_is_refused_and_stays_disabled(controller):
+    c = controller({'force_topic': '/nobody/force'})
+    assert wait_for(lambda: c.node.link.state.value == 'connected')
+    answer = c.enable()
+    assert not answer.success
+    assert 'no force sample yet on /nobody/force' in answer.message
+    assert c.node.loop.state.value == 'disabled'
+    mark = len(c.motor.commands)
+    assert wait_for(lambda: len(c.motor.commands) > mark + 20)
+    assert not any(m.armed or m.drive for m in c.motor.commands[mark:])
 
 
 def assert_tripped(c: Controller, reason: str, mark: int, allowed: int = 1) -> None:
@@ -329,10 +342,7 @@ def test_a_signal_leaves_a_zero_command_as_the_last_bytes_on_the_motor_pty(ros, 
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     try:
-        client = probe.create_client(SetBool, '/sig_controller/enable')
-        assert client.wait_for_service(timeout_sec=20.0)
-        future = client.call_async(SetBool.Request(data=True))
-        assert wait_for(future.done) and future.result().success, future.result()
+        enable(probe, '/sig_controller/enable')
         assert wait_for(lambda: any(c.armed and c.drive > 0.1 for c in motor.commands))
         process.send_signal(sig)
         output, _ = process.communicate(timeout=30)
@@ -388,10 +398,7 @@ def test_closed_loop_on_the_fake_rig_steps_to_30_n_and_holds_while_f1_steps(ros,
                                     abs(m.wrench.force.x))), 200)
         assert wait_for(lambda: node.link.state.value == 'connected' and node._sample, 30)
         assert wait_for(lambda: len(truth) > 50, 30)
-        client = c.probe.create_client(SetBool, '/cl_controller/enable')
-        assert client.wait_for_service(timeout_sec=10.0)
-        future = client.call_async(SetBool.Request(data=True))
-        assert wait_for(future.done) and future.result().success
+        enable(c.probe, '/cl_controller/enable')
         start = time.time()
         assert node.set_parameters([Parameter('setpoint', value=30.0)])[0].successful
         assert wait_for(lambda: truth and truth[-1][0] > start + 1.0)

@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
-from spun import Spun
+from spun import Spun, enable
 from std_msgs.msg import Float64, Float64MultiArray
 from waiting import wait_for
 
@@ -293,7 +293,6 @@ def seconds(header) -> float:
 
 def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
     from rclpy.qos import qos_profile_system_default
-    from std_srvs.srv import SetBool
 
     from softgrip_ros.trials.suite import FakeSuite
 
@@ -334,10 +333,7 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
                         and node.received['external_force'] > 20, 60), (
             node.received, suite.dead(), suite.tail('imu_driver'))
         for name, publisher in setpoints.items():
-            client = s.probe.create_client(SetBool, f'/{name}/enable')
-            assert client.wait_for_service(timeout_sec=30.0)
-            future = client.call_async(SetBool.Request(data=True))
-            assert wait_for(future.done) and future.result().success, future.result()
+            enable(s.probe, f'/{name}/enable')
             assert wait_for(lambda p=publisher: p.get_subscription_count() > 0)
         setpoints['grasp_force_controller'].publish(Float64(data=30.0))
         # The reference is captured by itself once the grasp has held steady for a second.
@@ -353,15 +349,24 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
             setpoints['push_force_controller'].publish(Float64(data=f1))
             time.sleep(HOLD)
             end = time.time()
+            series = {'truth pose': truth_pose, 'truth F1': truth_f1, 'displacement': screws,
+                      'inferred F1': inferred}
+            # On a busy machine messages arrive late: wait until each series has passed the
+            # window's end (a series that never does is reported below).
+            wait_for(lambda end=end, series=series: all(
+                x and x[-1][0] >= end for x in series.values()), 10)
 
-            def mean(series, end=end, f1=f1):
-                values = [v for t, v in list(series) if end - WINDOW <= t <= end]
-                assert values, f'nothing in the window at F1 = {f1} N'
+            def mean(name, end=end, f1=f1, series=series):
+                values = [v for t, v in list(series[name]) if end - WINDOW <= t <= end]
+                assert values, (f'no {name} in the window at F1 = {f1} N',
+                                dict(node.core.withheld), s.status().message,
+                                [suite.tail(n, 2) for n in suite.processes])
                 return np.mean(values, axis=0)
 
-            true_turn = mean([(t, (turn0 * Rotation.from_quat(q)).as_rotvec())
-                              for t, q in list(truth_pose)])
-            rows.append((f1, mean(truth_f1), mean(screws), true_turn, mean(inferred)))
+            series['true turn'] = [(t, (turn0 * Rotation.from_quat(q)).as_rotvec())
+                                   for t, q in list(truth_pose)]
+            rows.append((f1, mean('truth F1'), mean('displacement'), mean('true turn'),
+                         mean('inferred F1')))
         setpoints['push_force_controller'].publish(Float64(data=0.0))
         assert not suite.dead(), [suite.tail(n) for n in suite.dead()]
         report = '\n'.join(
