@@ -102,11 +102,15 @@ class ForceControllerNode(Node):
         # own on a companion node: a second Python thread running rclpy's executor would hold
         # the interpreter lock for hundreds of microseconds at every sample, and the loop's
         # ticks would wait behind it.
+        # The topic is resolved by this node (its remappings apply), and the companion takes
+        # no global arguments, or a `-r __node:=...` would give it this node's name too.
         self._loop_node = rclpy.create_node(f'{self.get_name()}_loop', context=self.context,
                                             namespace=self.get_namespace(),
-                                            start_parameter_services=False)
-        self._loop_node.create_subscription(WrenchStamped, p['force_topic'], self._on_force,
-                                            qos_profile_sensor_data)
+                                            start_parameter_services=False,
+                                            use_global_arguments=False)
+        self._loop_node.create_subscription(WrenchStamped,
+                                            self.resolve_topic_name(p['force_topic']),
+                                            self._on_force, qos_profile_sensor_data)
         self._loop_executor = SingleThreadedExecutor(context=self.context)
         self._loop_executor.add_node(self._loop_node)
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)

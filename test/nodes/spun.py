@@ -64,25 +64,39 @@ class Spun:
         self.probe.destroy_node()
 
 
-def enable(probe, service: str, timeout: float = 30.0) -> list[str]:
-    """Call a force controller's ~/enable until it succeeds; return every answer's message.
+def enable(probe, service: str, timeout: float = 30.0, settle: float = 0.5) -> list[str]:
+    """Enable a force controller (``service`` is its ~/enable) and see that it stays enabled.
 
-    A controller refuses until it has had a force sample, which on a busy machine can take a
-    while after its load cell starts. Fails the test if it never succeeds.
+    A controller refuses until it has had a force sample, and one enabled while its load cell
+    is still starting on a busy machine may trip on stale data at once: either way this tries
+    again, as a script starting the suite must, and fails the test if it never holds for
+    ``settle`` seconds. Returns every answer and fault seen.
     """
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
     from std_srvs.srv import SetBool
 
     client = probe.create_client(SetBool, service)
     assert client.wait_for_service(timeout_sec=timeout)
+    faults: list[str] = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    probe.create_subscription(String, service.rsplit('/', 1)[0] + '/fault',
+                              lambda m: faults.append(m.data), latched)
     answers: list[str] = []
 
     def enabled() -> bool:
         future = client.call_async(SetBool.Request(data=True))
         assert wait_for(future.done)
         answers.append(future.result().message)
-        if not future.result().success:
-            time.sleep(0.2)
-        return future.result().success
+        if future.result().success:
+            seen = len(faults)
+            time.sleep(settle)
+            if not any(faults[seen:]):
+                return True
+            answers.append(f'tripped: {[f for f in faults[seen:] if f]}')
+        time.sleep(0.2)
+        return False
 
     assert wait_for(enabled, timeout), answers
     return answers

@@ -385,7 +385,7 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
         slope = np.polyfit(applied, [r[4] for r in rows], 1)[0]
         assert 1.0 - MODEL_DIFFERENCE <= slope <= 1.0 + MODEL_DIFFERENCE, (slope, report)
         assert node.internal_errors == 0
-        print(report)
+        print(report, dict(node.core.withheld), node._delay_ns)
         s.close()
     finally:
         if node is not None:
