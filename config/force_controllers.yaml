@@ -25,7 +25,9 @@
     max_output: 45.0          # N
     slew_rate: 2000.0         # N/s
     setpoint_rate: 150.0      # N/s: 0 -> 30 N in 0.2 s, which the rig follows with ~2 % overshoot
-    stale_timeout: 0.05       # s: older force data zeroes the motor and faults
+    stale_timeout: 0.1        # s: older force data zeroes the motor and faults. 8 samples at
+                              # 80/s: with the whole suite on a 2-core machine, 50 ms tripped
+                              # on scheduling stalls (docs/FORCE_CONTROL.md)
     max_force: 50.0           # N: a larger measured force zeroes the motor and faults
 
 /**/push_force_controller:
@@ -48,5 +50,5 @@
     max_output: 15.0
     slew_rate: 1000.0
     setpoint_rate: 100.0
-    stale_timeout: 0.05
+    stale_timeout: 0.1
     max_force: 15.0

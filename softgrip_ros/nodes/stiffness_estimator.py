@@ -269,11 +269,19 @@ class StiffnessEstimatorNode(Node):
             with self._lock:
                 self.core.set_settings(self._settings_from(self._p))
         if names & set(self._model_names):
-            rig = self._rig_from(self._model_values())
             with self._lock:
+                try:
+                    # Validated at the grasp force of the time; the input thread may have moved
+                    # it since, and a model singular there is not adopted.
+                    rig = self._rig_from(self._model_values())
+                except ConfigError as exc:
+                    self.internal_errors += 1
+                    self._last_internal_error = f'model change not applied: {exc}'
+                    self.get_logger().error(self._last_internal_error)
+                    return
                 self.core.set_rig(rig)
+                self._publish_stiffness()
             self.get_logger().info(f'model changed ({", ".join(sorted(names))}); K_G rebuilt')
-            self._publish_stiffness()
 
     def _clock_ns(self):
         if self.get_parameter('use_sim_time').value:
@@ -358,8 +366,8 @@ class StiffnessEstimatorNode(Node):
                          response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             response.success, response.message = self.core.capture_reference(self._now())
-        if response.success:
-            self._reference_captured('on request')
+            if response.success:
+                self._reference_captured('on request')
         return response
 
     def _reference_captured(self, how: str) -> None:
@@ -401,10 +409,12 @@ class StiffnessEstimatorNode(Node):
             values[f'{name}_delay_ms'] = 'n/a' if delay is None else round(delay / 1e6, 2)
             if age is None or age > stale:
                 problems.append((DiagnosticStatus.STALE, f'{name}: no recent samples'))
+        # One copy (made in C, so the input thread cannot add a reason while it is walked).
+        withheld = dict(core.withheld)
         new_withheld = {k: v - self._withheld_reported.get(k, 0)
-                        for k, v in core.withheld.items()
+                        for k, v in withheld.items()
                         if v > self._withheld_reported.get(k, 0)}
-        self._withheld_reported = dict(core.withheld)
+        self._withheld_reported = withheld
         for reason, count in sorted(new_withheld.items()):
             if reason.endswith(('not finite', 'stamped zero', 'stamped in the future')):
                 problems.append((DiagnosticStatus.ERROR, f'{reason} ({count} dropped)'))
@@ -437,7 +447,7 @@ class StiffnessEstimatorNode(Node):
                        'predicted_poses': self.published['predicted_pose'],
                        'inferences': self.published['inferred_external_force'],
                        'internal_errors': self.internal_errors})
-        for reason, count in sorted(core.withheld.items()):
+        for reason, count in sorted(withheld.items()):
             values[f'withheld: {reason}'] = count
         if self.internal_errors > self._internal_reported:
             problems.append((DiagnosticStatus.ERROR, self._last_internal_error))
