@@ -373,20 +373,28 @@ def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
                           grasp_force, ExternalForceSpec(point, direction / norm), top)
 
 
-def load_rig(path: str | Path) -> RigDescription:
-    """Read and validate a rig description file; every failure is one ConfigError line."""
-    file = Path(path)
+def read_yaml_file(path: str | Path, what: str) -> Any:
+    """Return a YAML file's parsed contents; a failure is one ConfigError line.
+
+    ``what`` names the file's kind in the message: ``cannot read rig description rig.yaml: No
+    such file or directory``, ``rig.yaml: expected ',' or ']' at line 2, column 1``.
+    """
+    file = Path(path).expanduser()
     try:
         text = file.read_text(encoding='utf-8')
     except OSError as exc:
-        raise ConfigError(f'cannot read rig description {file}: {exc.strerror}') from None
+        raise ConfigError(f'cannot read {what} {file}: {exc.strerror}') from None
     except UnicodeDecodeError:
         raise ConfigError(f'{file}: not a UTF-8 text file') from None
     try:
-        data = safe_load_yaml(text)
+        return safe_load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
         problem = getattr(exc, 'problem', None) or 'invalid YAML'
         raise ConfigError(f'{file}: {problem}{where}') from None
-    return parse_rig(data, str(file))
+
+
+def load_rig(path: str | Path) -> RigDescription:
+    """Read and validate a rig description file; every failure is one ConfigError line."""
+    return parse_rig(read_yaml_file(path, 'rig description'), str(path))

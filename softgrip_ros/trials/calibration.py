@@ -33,7 +33,7 @@ import numpy as np
 import yaml
 
 from softgrip_ros.errors import ConfigError
-from softgrip_ros.model.rig import YamlReader, safe_load_yaml
+from softgrip_ros.model.rig import YamlReader, read_yaml_file
 
 GRAVITY = 9.80665
 ACCEL_MODES = ('none', 'known_up')
@@ -91,20 +91,7 @@ def save_calibration(calibration: ImuCalibration | LoadCellCalibration,
 
 
 def _read_yaml(path: str | Path) -> tuple[YamlReader, object]:
-    source = Path(path).expanduser()
-    r = YamlReader(str(source))
-    try:
-        text = source.read_text()
-    except OSError as exc:
-        raise ConfigError(f'cannot read calibration file {source}: {exc.strerror}') from None
-    except UnicodeDecodeError:
-        raise r.fail('', 'not a text file') from None
-    try:
-        return r, safe_load_yaml(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' (line {mark.line + 1})' if mark is not None else ''
-        raise r.fail('', f'not valid YAML{where}') from None
+    return YamlReader(str(Path(path).expanduser())), read_yaml_file(path, 'calibration file')
 
 
 def load_calibration(path: str | Path) -> ImuCalibration:

@@ -24,7 +24,7 @@ from softgrip_ros.model.rig import (
     RigDescription,
     YamlReader,
     parse_rig,
-    safe_load_yaml,
+    read_yaml_file,
     shown,
 )
 from softgrip_ros.resources import config_dirs
@@ -173,21 +173,7 @@ def parse_protocol(data: Any, source: str = 'protocol') -> Protocol:
 
 def load_protocol(path: str | Path) -> Protocol:
     """Read and validate a protocol file; every failure is one ConfigError line."""
-    file = Path(path)
-    try:
-        text = file.read_text(encoding='utf-8')
-    except OSError as exc:
-        raise ConfigError(f'cannot read protocol {file}: {exc.strerror}') from None
-    except UnicodeDecodeError:
-        raise ConfigError(f'{file}: not a UTF-8 text file') from None
-    try:
-        data = safe_load_yaml(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        raise ConfigError(f'{file}: {getattr(exc, "problem", None) or "invalid YAML"}'
-                          f'{where}') from None
-    return parse_protocol(data, str(file))
+    return parse_protocol(read_yaml_file(path, 'protocol'), str(path))
 
 
 def installed_protocols() -> dict[str, Path]:

@@ -68,7 +68,7 @@ def test_a_failed_save_keeps_the_previous_file(tmp_path):
 
 
 @pytest.mark.parametrize('text, message', [
-    ('a: [1, 2', 'not valid YAML'),
+    ('a: [1, 2', 'at line 1'),
     ('other: 1\n', 'unknown key'),
     ('softgrip_imu_calibration: {version: 2, gyro_bias: [0, 0, 0]}\n', 'version: must be 1'),
     ('softgrip_imu_calibration: {version: 1, gyro_bias: [0, 0]}\n', 'gyro_bias: must be a list'),
@@ -89,7 +89,7 @@ def test_a_missing_or_binary_file_is_one_line(tmp_path):
         load_calibration(tmp_path / 'absent.yaml')
     binary = tmp_path / 'cal.yaml'
     binary.write_bytes(b'\xff\xfe\x00\x81')
-    with pytest.raises(ConfigError, match='not a text file'):
+    with pytest.raises(ConfigError, match='not a UTF-8 text file'):
         load_calibration(binary)
 
 
