@@ -141,6 +141,13 @@ def quaternion_from_rotvec(x: float, y: float, z: float) -> tuple[float, float, 
     return (s * x, s * y, s * z, math.cos(0.5 * angle))
 
 
+def usable_quaternion(quaternion: tuple[float, float, float, float]) -> bool:
+    """Return whether a quaternion is finite and near enough unit to be an orientation."""
+    x, y, z, w = quaternion
+    norm_sq = x * x + y * y + z * z + w * w
+    return math.isfinite(norm_sq) and norm_sq > 0.5
+
+
 def relative_rotvec(reference: tuple[float, float, float, float],
                     current: tuple[float, float, float, float]) -> list[float]:
     """Return the rotation vector of ``reference^-1 * current`` (both xyzw): the turn since.
@@ -275,6 +282,8 @@ class StiffnessEstimator:
         return True
 
     def _fresh(self, sample: tuple[int, Any] | None, stamp_ns: int) -> bool:
+        # Within the stale timeout of ``stamp_ns``, before or after: samples of two inputs
+        # used together, or a sample and the time now.
         return (sample is not None
                 and abs(stamp_ns - sample[0]) <= self.settings.stale_timeout * 1e9)
 
@@ -336,10 +345,9 @@ class StiffnessEstimator:
         """Take the latest orientation as the reference pose; return (done, message)."""
         s = self.settings
         orientation, grasp = self.orientation, self.grasp
-        limit = s.stale_timeout * 1e9
-        if orientation is None or abs(now_ns - orientation[0]) > limit:
+        if not self._fresh(orientation, now_ns):
             return False, 'no recent IMU orientation'
-        if grasp is None or abs(now_ns - grasp[0]) > limit:
+        if not self._fresh(grasp, now_ns):
             return False, 'no recent grasp force'
         if grasp[1] < s.min_grasp:
             return False, f'no grasp: {grasp[1]:.2f} N is below min_grasp {s.min_grasp:g} N'
@@ -379,18 +387,13 @@ class StiffnessEstimator:
     def offer_orientation(self, stamp_ns: int,
                           quaternion: tuple[float, float, float, float]) -> None:
         """Keep an orientation for a reference capture without an inverse update (cheap)."""
-        x, y, z, w = quaternion
-        norm_sq = x * x + y * y + z * z + w * w
-        if stamp_ns > 0 and math.isfinite(norm_sq) and norm_sq > 0.5:
+        if stamp_ns > 0 and usable_quaternion(quaternion):
             self.orientation = (stamp_ns, quaternion)
 
     def on_orientation(self, stamp_ns: int, quaternion: tuple[float, float, float, float],
                        now_ns: int) -> Inference | None:
         """Take the IMU's orientation (x, y, z, w); return the inferred F1 and contacts."""
-        x, y, z, w = quaternion
-        norm_sq = x * x + y * y + z * z + w * w
-        if not self._sample_ok('orientation', stamp_ns, now_ns,
-                               math.isfinite(norm_sq) and norm_sq > 0.5):
+        if not self._sample_ok('orientation', stamp_ns, now_ns, usable_quaternion(quaternion)):
             return None
         self.orientation = (stamp_ns, quaternion)
         if self.reference is None:
@@ -412,8 +415,7 @@ class StiffnessEstimator:
                     for base, per in zip(grasp.contact_base, grasp.contact_per_newton)]
         prediction = self.prediction
         residual = None
-        if (prediction is not None
-                and abs(stamp_ns - prediction.stamp_ns) <= self.settings.stale_timeout * 1e9):
+        if prediction is not None and self._fresh((prediction.stamp_ns,), stamp_ns):
             p = prediction.displacement
             residual = [t0 - p[3], t1 - p[4], t2 - p[5]]
         return Inference(stamp_ns, magnitude, [magnitude * u for u in self._direction],
