@@ -33,7 +33,8 @@ setup(
             'load_cell = softgrip_ros.nodes.load_cell:main',
             'force_controller = softgrip_ros.nodes.force_controller:main',
             'stiffness_estimator = softgrip_ros.nodes.stiffness_estimator:main',
-
+            'recorder = softgrip_ros.nodes.recorder:main',
+            'trial_runner = softgrip_ros.nodes.trial_runner:main',
         ],
     },
 )

@@ -14,6 +14,12 @@ contact_model:
   m: 3                      # points per circle, >= 3
   n: 3                      # concentric circles, >= 1 (the paper chooses m = 3, n = 3)
   contact_area: null        # m^2; null: from Hertz at the grasp force
+  # How the rig holds the cube (docs/MODEL.md, "The rig's grasp"): motor 1 holds the grasp
+  # force, so its fingertip yields along its normal (condensed out of K_G), and F1 along the
+  # grasp axis unloads the fixed contact (each contact's stiffness at its own normal force).
+  # The paper's model: force_controlled: null, load_sharing: equal.
+  force_controlled: moving  # the fingertip whose motor holds the grasp force, or null
+  load_sharing: balance     # balance (from the force balance with F1) or equal
 
 fingertips:
   - name: moving            # on the rod of linear motor 1

@@ -11,7 +11,9 @@ import argparse
 from collections.abc import Callable, Sequence
 import json
 import math
+from pathlib import Path
 import sys
+import time
 from typing import Any, NoReturn
 
 import numpy as np
@@ -126,8 +128,10 @@ def cmd_grasp(args: argparse.Namespace) -> int:
     rig = load_rig(_rig_path(args))
     grasp_force = rig.grasp_force if args.grasp_force is None else args.grasp_force
     model = rig.grasp_model()
-    states = model.contact_states(grasp_force)
-    prediction = model.stiffness(grasp_force).predict(args.force, args.at)
+    # With load sharing, each contact's stiffness is taken at its own normal force.
+    along = model.external_along(args.force)
+    states = model.contact_states(grasp_force, along)
+    prediction = model.stiffness(grasp_force, along).predict(args.force, args.at)
     d = prediction.displacement
     if np.all(np.isfinite(d)) and not prediction.small_displacement:
         raise SoftgripError(
@@ -189,7 +193,65 @@ TABLE3_P2_P3 = {
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Run the paper's section 4.1 trial on the fake rig and compare it with the model."""
+    """Run protocol 4.1 through the whole suite on the fake rig (or the ROS-free quick look)."""
+    if args.no_ros:
+        return _quick_demo(args)
+    args.protocol, args.fake, args.assume_fitted, args.segment_seconds = '4.1', True, True, 2.0
+    print("softgrip demo: the paper's section 4.1 trial on the fake rig, through the whole "
+          'suite (fake rig, IMU driver, two load-cell readers, two force controllers, the '
+          'stiffness estimator; real ptys and Fast DDS), recorded to a bag')
+    return cmd_trial_run(args)
+
+
+def cmd_trial_run(args: argparse.Namespace) -> int:
+    """Run a protocol, record it, and write its report."""
+    from softgrip_ros.nodes.trial_runner import ProgressBar, run_trial
+    from softgrip_ros.trials.bag import bag_counts
+    from softgrip_ros.trials.report import summary_table, write_report
+
+    if args.out is not None and not args.out.strip():
+        raise SoftgripError('--out needs a folder, got an empty one')
+    bar = ProgressBar()
+    started = time.monotonic()
+    try:
+        out = run_trial(args.protocol, fake=args.fake, rig_file=args.config,
+                        out=Path(args.out) if args.out else None,
+                        assume_fitted=args.assume_fitted, segment_seconds=args.segment_seconds,
+                        progress=bar)
+    except KeyboardInterrupt:
+        bar.done()
+        print(f'{PROG}: interrupted: setpoints zero, controllers disabled, bag closed',
+              file=sys.stderr)
+        return 130
+    finally:
+        bar.done()
+    print(f'trial recorded in {time.monotonic() - started:.0f} s; bag {out / "bag"}')
+    counts = bag_counts(out / 'bag')
+    print(format_table(('topic', 'type', 'messages'),
+                       [(topic, kind, count) for topic, (kind, count) in sorted(counts.items())]))
+    summary = write_report(out / 'bag', out)
+    print('\n' + summary_table(summary))
+    print(f'\nreport: {out / "report.md"}')
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Rebuild a trial's report from its bag alone."""
+    from softgrip_ros.trials.report import summary_table, write_report
+
+    bag = Path(args.bag)
+    folder = Path(args.out) if args.out else bag.resolve().parent
+    summary = write_report(bag, folder, plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(summary_table(summary))
+        print(f'\nreport: {folder / "report.md"}')
+    return 0
+
+
+def _quick_demo(args: argparse.Namespace) -> int:
+    """Section 4.1 through the device stack without ROS (open loop), beside the model."""
     from softgrip_ros.trials.section41 import run_section_41  # the fake rig loads numpy work
 
     rig = load_rig(_rig_path(args))
@@ -291,11 +353,39 @@ def build_parser() -> argparse.ArgumentParser:
     path.add_argument('name', nargs='?', default='rig.yaml', help='file name (default rig.yaml)')
     path.set_defaults(func=cmd_config_path)
 
-    demo = commands.add_parser('demo', help="the paper's trial on the fake rig")
+    demo = commands.add_parser('demo', help="the paper's section 4.1 trial on the fake rig")
     demo.add_argument('--config', help='rig description (default: the installed rig.yaml)')
+    demo.add_argument('--out', help='output folder (default: trials/<UTC time>-section_4_1/)')
+    demo.add_argument('--no-ros', action='store_true',
+                      help='a quick look instead: the device stack without ROS, open loop')
     demo.add_argument('--seed', type=_int_at_least(0), default=0,
-                      help="seed of the fake rig's noise (default 0)")
+                      help="seed of the fake rig's noise, with --no-ros (default 0)")
     demo.set_defaults(func=cmd_demo)
+
+    trial = commands.add_parser('trial', help="run the paper's experiments (config/protocols/)")
+    trial_commands = trial.add_subparsers(dest='trial_command', required=True,
+                                          parser_class=_Parser)
+    run = trial_commands.add_parser('run', help='run a protocol, record a bag, write a report')
+    run.add_argument('protocol', help='4.1, 4.2, 4.3, 4.4, a protocol name or a YAML file')
+    run.add_argument('--fake', action='store_true',
+                     help='bring up the whole suite on the fake rig (default: drive the nodes '
+                          'already running)')
+    run.add_argument('--out', help='output folder (default: trials/<UTC time>-<protocol>/)')
+    run.add_argument('--config', help='rig description (default: the installed rig.yaml)')
+    run.add_argument('--assume-fitted', action='store_true',
+                     help='do not stop to ask the operator to fit each fingertip')
+    run.add_argument('--segment-seconds', type=positive_float, default=2.0,
+                     help='close a bag file this often; a killed run loses at most this much '
+                          '(default 2 s)')
+    run.set_defaults(func=cmd_trial_run)
+
+    report = commands.add_parser('report', help="rebuild a trial's report from its bag")
+    report.add_argument('bag', help='the bag folder (with metadata.yaml)')
+    report.add_argument('--out', help='folder for summary.json, report.md and plots (default: '
+                                      "the bag's parent)")
+    report.add_argument('--no-plots', action='store_true', help='skip the PNG plots')
+    report.add_argument('--json', action='store_true', help='print summary.json')
+    report.set_defaults(func=cmd_report)
     return parser
 
 

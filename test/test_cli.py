@@ -61,14 +61,16 @@ def test_grasp_json_on_the_default_rig(capsys):
     assert d.shape == (6,) and d[0] < 0 and d[4] < 0 and d[5] > 0
     assert len(data['pose']['orientation_xyzw']) == 4
     assert [c['name'] for c in data['contacts']] == ['moving', 'fixed']
-    assert sum(c['wrench_contact_frame'][2] for c in data['contacts']) == pytest.approx(80.0)
+    # Motor 1 holds the moving fingertip's 40 N; the fixed contact gives up F1's 2 N.
+    normals = [c['wrench_contact_frame'][2] for c in data['contacts']]
+    assert normals == pytest.approx([40.0, 38.0])
 
 
 def test_grasp_table_and_demo_print_units(capsys):
     code, out, _ = run(capsys, 'model', 'grasp', '--force', '-1', '0', '0', '--at', '0.05',
                        '0.05', '0.05')
     assert code == 0 and 'displacement screw' in out and 'rad' in out
-    code, out, err = run(capsys, 'demo', '--seed', '2')
+    code, out, err = run(capsys, 'demo', '--no-ros', '--seed', '2')
     assert code == 0, err
     assert 'fake rig (IMU)' in out and 'deg/N' in out and 'Table 3' in out
     assert len([line for line in out.splitlines() if line.strip()[:2].strip().isdigit()]) == 11

@@ -113,6 +113,11 @@ class Inference:
         self.unexplained = unexplained
 
 
+#: The inverse rebuilds at a tenth of the forward's tolerance: its loads come from its own
+#: last answer, a fixed point that this keeps to about 0.1 % of F1.
+INVERSE_TOLERANCE = 0.1
+
+
 @dataclass(frozen=True)
 class Build:
     """K_G at one grasp force, with what every update needs precomputed from it."""
@@ -128,6 +133,7 @@ class Build:
     column_sq: float
     indentations: tuple[float | None, ...]
     beyond_hertz: tuple[bool, ...]
+    external_force: float = 0.0     # F1 (N) the contact loads were taken at (load sharing)
 
 
 def quaternion_from_rotvec(x: float, y: float, z: float) -> tuple[float, float, float, float]:
@@ -205,9 +211,16 @@ def rig_with_overrides(rig: RigDescription, overrides: Mapping[str, Any],
     return new
 
 
-def build(model: GraspModel, rig: RigDescription, grasp_force: float) -> Build:
-    """Return K_G at ``grasp_force`` and the per-newton responses an update scales."""
-    stiffness = model.stiffness(grasp_force)
+def build(model: GraspModel, rig: RigDescription, grasp_force: float,
+          external_force: float = 0.0) -> Build:
+    """Return K_G at ``grasp_force`` and the per-newton responses an update scales.
+
+    With load sharing ``balance`` the contacts' stiffnesses are taken at the normal forces
+    that F1 = ``external_force`` (N, along the rig's direction) leaves them: the responses are
+    then the secant of the model at that F1.
+    """
+    along = model.external_along(external_force * rig.external_force.direction)
+    stiffness = model.stiffness(grasp_force, along)
     point, direction = rig.external_force.point, rig.external_force.direction
     unit = stiffness.predict(direction, point)
     zero = stiffness.predict(np.zeros(3), point)
@@ -221,11 +234,12 @@ def build(model: GraspModel, rig: RigDescription, grasp_force: float) -> Build:
     column_sq = sum(c * c for c in column)
     if not column_sq > 0.0:
         condition = math.inf
-    states = model.contact_states(grasp_force)
+    states = model.contact_states(grasp_force, along)
     return Build(float(grasp_force), stiffness, stiffness.matrix.copy(),
                  unit.displacement.tolist(), zero.contact_wrenches_object.tolist(),
                  per_newton.tolist(), float(condition), column, column_sq,
-                 tuple(s.indentation for s in states), tuple(s.beyond_validity for s in states))
+                 tuple(s.indentation for s in states), tuple(s.beyond_validity for s in states),
+                 float(external_force))
 
 
 class StiffnessEstimator:
@@ -245,6 +259,10 @@ class StiffnessEstimator:
         self._direction = direction.tolist()
         self._moment_per_newton = np.cross(point, direction).tolist()
         self.build: Build | None = None
+        # With load sharing the inverse has a build of its own, at the F1 it inferred last:
+        # the forward one follows the push load cell, which the inverse must not lean on.
+        self._inverse: Build | None = None
+        self._inferred = 0.0
         self.builds = 0
         self.withheld: Counter[str] = Counter()
         self.last_withheld = ''
@@ -303,14 +321,19 @@ class StiffnessEstimator:
             self._armed = s.auto_reference
         rebuilt = False
         if self.build is None or abs(force - self.build.grasp_force) > s.stiffness_tolerance:
-            rebuilt = self._rebuild(force)
+            rebuilt = self._rebuild(force, self._external_now())
         if self._armed:
             self._watch_steady(stamp_ns, force, now_ns)
         return rebuilt
 
-    def _rebuild(self, grasp_force: float) -> bool:
+    def _external_now(self) -> float:
+        if self.model.load_sharing != 'balance' or self.external is None:
+            return 0.0
+        return self.external[1]
+
+    def _rebuild(self, grasp_force: float, external_force: float = 0.0) -> bool:
         try:
-            self.build = build(self.model, self.rig, grasp_force)
+            self.build = build(self.model, self.rig, grasp_force, external_force)
         except (UnobservableError, ConfigError) as exc:
             self.build = None
             self._withhold(f'model: {exc}')
@@ -367,6 +390,12 @@ class StiffnessEstimator:
         grasp = self._usable_grasp(stamp_ns)
         if grasp is None:
             return None
+        if (self.model.load_sharing == 'balance'
+                and abs(force - grasp.external_force)
+                > self.settings.stiffness_tolerance):
+            if not self._rebuild(grasp.grasp_force, force):
+                return None
+            grasp = self.build
         d = [force * r for r in grasp.response]
         q = quaternion_from_rotvec(d[3], d[4], d[5])
         self.prediction = Prediction(stamp_ns, force, grasp.grasp_force, d, q)
@@ -402,6 +431,7 @@ class StiffnessEstimator:
         grasp = self._usable_grasp(stamp_ns)
         if grasp is None:
             return None
+        grasp = self._inverse_build(grasp)
         if grasp.condition > self.settings.max_condition:
             self._withhold('inference: poorly observable')
             return None
@@ -410,6 +440,7 @@ class StiffnessEstimator:
         a0, a1, a2 = grasp.column
         along = a0 * t0 + a1 * t1 + a2 * t2
         magnitude = along / grasp.column_sq
+        self._inferred = magnitude
         unexplained = math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - magnitude * along, 0.0))
         wrenches = [[b + magnitude * p for b, p in zip(base, per)]
                     for base, per in zip(grasp.contact_base, grasp.contact_per_newton)]
@@ -422,6 +453,24 @@ class StiffnessEstimator:
                          [magnitude * m for m in self._moment_per_newton], wrenches, theta,
                          residual, grasp.condition, unexplained)
 
+    def _inverse_build(self, forward: Build) -> Build:
+        if self.model.load_sharing != 'balance':
+            return forward
+        inferred = self._inferred
+        current = self._inverse
+        if (current is None or current.grasp_force != forward.grasp_force
+                or abs(inferred - current.external_force)
+                > INVERSE_TOLERANCE * self.settings.stiffness_tolerance):
+            try:
+                current = build(self.model, self.rig, forward.grasp_force, inferred)
+            except (UnobservableError, ConfigError):
+                # An inferred F1 the contacts cannot carry (it would unload one entirely):
+                # fall back on the loads the load cells give.
+                self._inferred = forward.external_force
+                return forward
+            self._inverse = current
+        return current
+
     # Model changes -----------------------------------------------------------------------------
 
     def set_rig(self, rig: RigDescription) -> None:
@@ -432,8 +481,9 @@ class StiffnessEstimator:
         self._direction = direction.tolist()
         self._moment_per_newton = np.cross(point, direction).tolist()
         self.prediction = None
+        self._inverse = None
         if self.build is not None:
-            self._rebuild(self.build.grasp_force)
+            self._rebuild(self.build.grasp_force, self.build.external_force)
         elif self.grasp is not None and self.grasp[1] >= self.settings.min_grasp:
             self._rebuild(self.grasp[1])
 

@@ -310,7 +310,8 @@ class GraspStiffness:
 
     def __init__(self, frames: Sequence[ContactFrame], contact_stiffnesses: Sequence[ArrayLike],
                  preloads: ArrayLike | None = None, *, matrix: FloatArray | None = None,
-                 transforms: FloatArray | None = None, check_balance: bool = True) -> None:
+                 transforms: FloatArray | None = None, check_balance: bool = True,
+                 free: tuple[int, FloatArray] | None = None) -> None:
         # matrix and transforms let a caller that already holds them (GraspModel rebuilding
         # K_G for each new grasp force) skip recomputing them.
         self.frames = tuple(frames)
@@ -336,6 +337,9 @@ class GraspStiffness:
                     f'the grasp preloads do not balance (net force {_fmt(net[:3])} N, net '
                     f'moment {_fmt(net[3:])} N*m): the fingertips must press against each '
                     'other')
+        # free: (contact k, unit twist e) when contact k's fingertip yields along e (a force-
+        # controlled motor); the matrix then already has that motion condensed out.
+        self.free = free
         self.compliance = spd_inverse(self.matrix)
 
     def displacement(self, wrench: ArrayLike) -> FloatArray:
@@ -354,6 +358,15 @@ class GraspStiffness:
         """Return each contact's wrench on the object in its own frame, shape (k, 6)."""
         d = finite_vector('displacement screw', displacement, 6)
         local = np.einsum('kji,j->ki', self._transforms, d)
+        if self.free is not None:
+            k, axis = self.free
+            # The fingertip follows by u along e, so its contact deforms by D - u e, with u
+            # the motion that leaves no force along e (the motor holds the grasp force).
+            t = self._transforms[k]
+            stiff = self.contact_stiffnesses[k]
+            along = t.T @ axis
+            u = float(along @ stiff @ local[k]) / float(along @ stiff @ along)
+            local[k] = local[k] - u * along
         elastic = np.einsum('kij,kj->ki', self.contact_stiffnesses, local)
         wrenches = -elastic
         wrenches[:, 2] += self.preloads

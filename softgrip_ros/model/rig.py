@@ -20,6 +20,7 @@ import re
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 import yaml
 
 from softgrip_ros.errors import ConfigError
@@ -36,6 +37,9 @@ from softgrip_ros.model.grasp import ContactFrame, FloatArray, GraspStiffness, f
 from softgrip_ros.model.hertz import RIGID, HemisphereContact, Material
 
 STIFFNESS_SOURCES = ('material', 'reference')
+#: equal: every contact at the grasp force (the paper's model); balance: each contact's normal
+#: force from the force balance with F1 (needs the force-controlled fingertip).
+LOAD_SHARING = ('equal', 'balance')
 #: Top-level sections of rig.yaml; the ones other than the model's belong to the device and
 #: fake-rig layers, which validate them themselves.
 TOP_LEVEL_KEYS = {'object', 'contact_model', 'fingertips', 'grasp_force', 'external_force',
@@ -83,7 +87,10 @@ class GraspModel:
     """
 
     def __init__(self, fingertips: tuple[FingertipSpec, ...], m: int, n: int,
-                 source: str = 'material', contact_area: float | None = None) -> None:
+                 source: str = 'material', contact_area: float | None = None,
+                 force_controlled: str | None = None, load_sharing: str = 'equal') -> None:
+        if load_sharing not in LOAD_SHARING:
+            raise ConfigError(f'load sharing must be one of {LOAD_SHARING}, got {load_sharing!r}')
         if source not in STIFFNESS_SOURCES:
             raise ConfigError(
                 f'stiffness source must be one of {STIFFNESS_SOURCES}, got {source!r}')
@@ -112,13 +119,53 @@ class GraspModel:
         # the geometry alone, so it is checked once here rather than on every rebuild.
         GraspStiffness(self.frames, np.tile(np.eye(6), (count, 1, 1)), np.ones(count),
                        transforms=self._transforms)
+        self.force_controlled = force_controlled
+        self.load_sharing = load_sharing
+        self._free: int | None = None
+        self._axis = np.zeros(6)
+        self._share = np.zeros(len(fingertips))
+        if force_controlled is not None:
+            names = [tip.name for tip in fingertips]
+            if force_controlled not in names:
+                raise ConfigError(f'force_controlled names no fingertip: {force_controlled!r} '
+                                  f'(fingertips: {", ".join(names)})')
+            self._free = names.index(force_controlled)
+            # The fingertip's motor holds its force, so at steady state it yields along its
+            # own normal: that translation is free (condensed out of K_G).
+            self._axis[:3] = self.frames[self._free].rotation[:, 2]
+        if load_sharing == 'balance':
+            if self._free is None or len(fingertips) != 2:
+                raise ConfigError('load_sharing balance needs two fingertips, one of them '
+                                  'force_controlled')
+            other = 1 - self._free
+            normal = self._axis[:3]
+            if float(self.frames[other].rotation[:, 2] @ normal) > -0.999:
+                raise ConfigError('load_sharing balance needs opposed fingertips (normals '
+                                  'pointing at each other)')
+            # The held fingertip keeps the grasp force; the other takes what F1 adds along
+            # the held one's normal: N_other = N_held + F1 (d . n_held).
+            self._share[other] = 1.0
 
-    def contact_states(self, grasp_force: float) -> tuple[ContactState, ...]:
-        """Return each contact's area, patch stiffness and validity at this grasp force."""
+    def contact_loads(self, grasp_force: float, external_along: float = 0.0) -> list[float]:
+        """Return each contact's normal force (N).
+
+        ``external_along`` is F1's component along the force-controlled fingertip's normal
+        (N); it matters only with load_sharing balance.
+        """
+        return [grasp_force + share * external_along for share in self._share.tolist()]
+
+    def external_along(self, external_force: ArrayLike) -> float:
+        """Return an external force's component along the held fingertip's normal (N)."""
+        return float(np.asarray(external_force, dtype=float) @ self._axis[:3])
+
+    def contact_states(self, grasp_force: float,
+                       external_along: float = 0.0) -> tuple[ContactState, ...]:
+        """Return each contact's area, patch stiffness and validity at these forces."""
         states = []
-        for tip in self.fingertips:
+        for tip, load in zip(self.fingertips, self.contact_loads(grasp_force, external_along)):
             if self.contact_area is None:
-                hertz = tip.geometry.at_force(grasp_force)
+                check_positive(f'normal force on fingertip {tip.name}', load)
+                hertz = tip.geometry.at_force(load)
                 area, indentation, beyond = hertz.area, hertz.indentation, hertz.beyond_validity
             else:
                 area, indentation, beyond = self.contact_area, None, False
@@ -131,20 +178,24 @@ class GraspModel:
             states.append(ContactState(area, patch, indentation, beyond))
         return tuple(states)
 
-    def stiffness(self, grasp_force: float) -> GraspStiffness:
-        """Return the factorised grasp stiffness at a grasp force (N) shared by all contacts.
+    def stiffness(self, grasp_force: float, external_along: float = 0.0) -> GraspStiffness:
+        """Return the factorised grasp stiffness at a grasp force (N).
 
         The same numbers as :meth:`contact_states` fed through the closed form (a test holds
         the two together), in plain float arithmetic: this runs on every grasp-force update.
+        With a force-controlled fingertip its normal translation is condensed out; with load
+        sharing ``balance`` each contact is evaluated at its own normal force.
         """
         check_positive('grasp force', grasp_force)
         grasp_force = float(grasp_force)
-        cube_root = grasp_force ** (1.0 / 3.0)
+        loads = self.contact_loads(grasp_force, external_along)
         psi_per_area = self._psi_per_area
         diagonal = []
-        for radius_per_root, two_e_star, eight_g_star in self._tip_constants:
+        for (radius_per_root, two_e_star, eight_g_star), load in zip(self._tip_constants, loads):
             if self.contact_area is None:
-                radius = radius_per_root * cube_root
+                check_positive('normal force on a fingertip (grasp force + F1 along its '
+                               'normal)', load)
+                radius = radius_per_root * load ** (1.0 / 3.0)
                 area = math.pi * radius * radius
             else:
                 area = self.contact_area
@@ -164,9 +215,21 @@ class GraspModel:
         count = len(self._tip_constants)
         contact_stiffnesses = np.zeros((count, 36))
         contact_stiffnesses[:, ::7] = diagonals.reshape(count, 6)
+        free = None
+        if self._free is not None:
+            k = self._free
+            held = (diagonals[6 * k:6 * k + 6] @ self._outer[6 * k:6 * k + 6]).reshape(6, 6)
+            column = held @ self._axis
+            # Static condensation of the fingertip's free translation u along its normal:
+            # the contact sees D - u e, and u makes the contact's force along e vanish.
+            matrix = matrix - np.outer(column, column) / float(self._axis @ column)
+            free = (k, self._axis)
         return GraspStiffness(self.frames, contact_stiffnesses.reshape(count, 6, 6),
-                              np.full(count, float(grasp_force)),
-                              matrix=matrix, transforms=self._transforms, check_balance=False)
+                              # The preloads are the grasp's: F1's share of the normal
+                              # forces comes out of the elastic part.
+                              np.full(count, grasp_force), matrix=matrix,
+                              transforms=self._transforms,
+                              check_balance=False, free=free)
 
 
 @dataclass(frozen=True)
@@ -185,9 +248,13 @@ class RigDescription:
     external_force: ExternalForceSpec
     raw: Mapping[str, Any]
 
+    force_controlled: str | None = None
+    load_sharing: str = 'equal'
+
     def grasp_model(self) -> GraspModel:
         """Return the grasp model this rig defines."""
-        return GraspModel(self.fingertips, self.m, self.n, self.source, self.contact_area)
+        return GraspModel(self.fingertips, self.m, self.n, self.source, self.contact_area,
+                          self.force_controlled, self.load_sharing)
 
     def external_wrench(self, magnitude: float) -> FloatArray:
         """Return the wrench of F1 with this magnitude (N) at its configured point."""
@@ -325,7 +392,8 @@ def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
     object_material = r.material(obj, 'object', rigid_default=True)
 
     model = r.mapping(r.require(top, 'contact_model', ''), 'contact_model',
-                      {'source', 'm', 'n', 'contact_area'})
+                      {'source', 'm', 'n', 'contact_area', 'force_controlled',
+                       'load_sharing'})
     source_name = model.get('source', 'material')
     if source_name not in STIFFNESS_SOURCES:
         raise r.fail('contact_model.source',
@@ -334,6 +402,14 @@ def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
     n = r.integer(model, 'n', 'contact_model', 1)
     area = (None if model.get('contact_area') is None
             else r.number(model, 'contact_area', 'contact_model'))
+    held = model.get('force_controlled')
+    if held is not None and not isinstance(held, str):
+        raise r.fail('contact_model.force_controlled',
+                     f'must be a fingertip name or null, got {shown(held)}')
+    sharing = model.get('load_sharing', 'equal')
+    if sharing not in LOAD_SHARING:
+        raise r.fail('contact_model.load_sharing',
+                     f'must be one of {", ".join(LOAD_SHARING)}, got {shown(sharing)}')
 
     tips_raw = r.require(top, 'fingertips', '')
     if not isinstance(tips_raw, list) or not tips_raw:
@@ -369,8 +445,14 @@ def parse_rig(data: Any, source: str = 'rig.yaml') -> RigDescription:
     norm = float(np.linalg.norm(direction))
     if norm == 0.0:
         raise r.fail('external_force.direction', 'must not be the zero vector')
+    if held is not None and held not in names:
+        raise r.fail('contact_model.force_controlled',
+                     f'names no fingertip: {held!r} (fingertips: {", ".join(sorted(names))})')
+    # The rest (two opposed fingertips for balance, preloads that balance) is the grasp
+    # model's to check, when it is built.
     return RigDescription(edge, mass, object_material, tuple(tips), m, n, source_name, area,
-                          grasp_force, ExternalForceSpec(point, direction / norm), top)
+                          grasp_force, ExternalForceSpec(point, direction / norm), top, held,
+                          sharing)
 
 
 def read_yaml_file(path: str | Path, what: str) -> Any:

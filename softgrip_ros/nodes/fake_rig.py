@@ -70,6 +70,7 @@ class FakeRigNode(Node):
         for index, (port, _) in enumerate(MOTORS):
             self._services.append(self.create_service(Trigger, f'~/{port}/non_finite_ack',
                                                       self._non_finite_ack(index)))
+        self._services.append(self.create_service(Trigger, '~/reset_cube', self._reset_cube))
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self._apply([self.get_parameter(f'fault.{name}') for name in STATE_FAULTS])
@@ -155,6 +156,20 @@ class FakeRigNode(Node):
             return response
 
         return self.create_service(Trigger, f'~/{port}/{kind}', handle)
+
+    def _reset_cube(self, request: Trigger.Request,
+                    response: Trigger.Response) -> Trigger.Response:
+        # Only with both motors still: seating the cube under a live grasp would be a jolt no
+        # operator would make.
+        driving = self.rig.reset_cube()
+        if driving:
+            response.success = False
+            response.message = (f'refused: {", ".join(driving)} still driving (disable its '
+                                'controller first)')
+        else:
+            response.success, response.message = True, 'cube back at its rest pose'
+        self.get_logger().info(f'reset_cube: {response.message}')
+        return response
 
     def _i2c_burst_handler(self, code: int):
         def handle(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -122,6 +122,8 @@ class ImuDriverNode(Node):
             self.create_service(Trigger, '~/calibrate', self._calibrate_service,
                                 callback_group=self._services_group),
             self.create_service(Trigger, '~/set_reference', self._reference_service,
+                                callback_group=self._services_group),
+            self.create_service(Trigger, '~/reset_orientation', self._reset_orientation,
                                 callback_group=self._services_group)]
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(
@@ -489,6 +491,19 @@ class ImuDriverNode(Node):
             return response
         self.filter.set_reference()
         response.success, response.message = True, 'orientation reference set to the current one'
+        return response
+
+    def _reset_orientation(self, request: Trigger.Request,
+                           response: Trigger.Response) -> Trigger.Response:
+        # After the cube was seated again by hand (or the fake rig's reset_cube), the filter's
+        # tilt is wrong until the accelerometer pulls it back: level it again from the next
+        # sample instead. Yaw starts from zero again, and the reference is cleared with it.
+        self.filter.reset()
+        self.filter.clear_reference()
+        response.success = True
+        response.message = ('orientation re-levelled from the accelerometer; yaw and '
+                            'reference reset')
+        self.get_logger().info(f'reset_orientation: {response.message}')
         return response
 
     # Diagnostics -------------------------------------------------------------------------------

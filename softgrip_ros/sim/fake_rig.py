@@ -35,6 +35,8 @@ LOAD_CELLS = (('load_cell_grasp', 'grasp'), ('load_cell_push', 'push'))
 #: The motor drivers, each behind its own board and port: (port name, rig.yaml motors key).
 #: Each board drives one motor, which commands address as motor 0.
 MOTORS = (('motor_grasp', 'grasp'), ('motor_push', 'push'))
+#: Steps the real-time loop takes at most between two pauses (50 ms of simulated time).
+CATCH_UP = 50
 PORT_NAMES = ('imu', *(port for port, _ in LOAD_CELLS), *(port for port, _ in MOTORS))
 #: The real-time loop wakes this often and runs every physics step that has come due; the ports
 #: then see bytes in bursts of this length, within the USB latency the clock mapping absorbs.
@@ -231,13 +233,30 @@ class FakeRig:
                 for board, _ in self._boards:
                     board.skipped_s = self.skipped_seconds
             self.flush_automatically = False
-            while self.time + dt <= time.monotonic() - start:
+            # At most CATCH_UP steps per wake: a rig that cannot keep up must still let the
+            # threads that wait for its lock (ground truth, fault injection) in, and falls
+            # back on skipping (above) instead of stepping without a pause.
+            for _ in range(CATCH_UP):
+                if self.time + dt > time.monotonic() - start:
+                    break
                 self.step()
                 if on_step is not None:
                     on_step()
             self.flush()
             time.sleep(self.wake_period)  # cheaper to wake from than Event.wait, every 4 ms
         self.flush_automatically = True
+
+    def reset_cube(self) -> list[str]:
+        """Seat the cube at rest again (physics reset) unless a motor is driving.
+
+        Returns the motors still driving (nothing was done then), or [] after the reset.
+        """
+        with self.lock:
+            driving = [name for (name, _), driver in zip(MOTORS, self._drivers)
+                       if driver.drive(self.time) != 0.0]
+            if not driving:
+                self.physics.reset()
+            return driving
 
     def close(self) -> None:
         """Unplug every port and release the run directory."""

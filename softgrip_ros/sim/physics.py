@@ -287,6 +287,21 @@ class DiscreteBedPhysics:
             self._stick[new] = np.asarray(s.pose)
         self._touching = touching
 
+    def reset(self) -> None:
+        """Put the cube back at rest and both rods where they touch it, motors off.
+
+        What an operator does by hand after a dropped grasp: the cube seated again at its rest
+        pose, the fingertips' tangential springs unstretched, motor forces zero.
+        """
+        self.state = PhysicsState(time=self.state.time)
+        self.acceleration = [0.0] * 6
+        self._reset_contacts()
+        self._last = self._forces(self.state)
+
+    def _reset_contacts(self) -> None:
+        self._stick[:] = 0.0
+        self._touching[:] = False
+
     # Stepping --------------------------------------------------------------------------------
 
     def step(self, drive: tuple[float, float] | FloatArray) -> Measurements:
@@ -397,6 +412,10 @@ class RigPhysics(DiscreteBedPhysics):
     contact. Tangentially, Mindlin's ``8 G* a`` acts at the patch with stick, and the patch
     resists twist with its pressure-weighted second moment ``(2/5) a^2``.
     """
+
+    def _reset_contacts(self) -> None:
+        self._stick_pose = [(0.0,) * 6, (0.0,) * 6]
+        self._was_touching = [False, False]
 
     def _setup_contacts(self, rig: RigDescription, params: PhysicsParams) -> None:
         """Precompute each contact's frame and constants; no point grid is needed."""

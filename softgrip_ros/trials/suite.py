@@ -56,6 +56,9 @@ class FakeSuite:
     nodes: tuple[str, ...] = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
                               'grasp_force_controller', 'push_force_controller')
     parameters: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: Start the nodes in a session of their own, so that a terminal's Ctrl-C reaches only the
+    #: caller (who stops the trial safely and then the suite), not every node at once.
+    new_session: bool = False
     processes: dict[str, NodeProcess] = field(default_factory=dict)
 
     def _argv(self, node: str) -> list[str]:
@@ -104,7 +107,8 @@ class FakeSuite:
             entry = NodeProcess(node, self._argv(node), self.log_dir / f'{node}.log')
             with open(entry.log, 'w') as log:
                 entry.process = subprocess.Popen(entry.argv, stdout=log,
-                                                 stderr=subprocess.STDOUT, env=dict(os.environ))
+                                                 stderr=subprocess.STDOUT, env=dict(os.environ),
+                                                 start_new_session=self.new_session)
             self.processes[node] = entry
             if node == 'fake_rig':
                 self._wait_for_ports(timeout)

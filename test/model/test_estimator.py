@@ -19,7 +19,7 @@ from softgrip_ros.model.estimator import (
     relative_rotvec,
     rig_with_overrides,
 )
-from softgrip_ros.model.rig import load_rig
+from softgrip_ros.model.rig import load_rig, parse_rig
 from softgrip_ros.resources import config_file
 
 MS = 1_000_000
@@ -33,7 +33,9 @@ def rig():
 
 def library(rig, grasp, f1):
     """Return the model library's forward prediction, called as a user of model/ would."""
-    stiffness = rig.grasp_model().stiffness(grasp)
+    model = rig.grasp_model()
+    # The default rig shares the load by the force balance: each contact at its own force.
+    stiffness = model.stiffness(grasp, model.external_along(f1 * rig.external_force.direction))
     return stiffness, stiffness.predict(f1 * rig.external_force.direction,
                                         rig.external_force.point)
 
@@ -70,30 +72,56 @@ def test_forward_equals_the_model_library(rig, grasp, f1):
 
 @pytest.mark.parametrize('grasp, f1', [(30.0, 5.0), (20.0, 8.0), (40.0, 0.5)])
 def test_inverse_recovers_f1_and_the_library_contact_wrenches(rig, grasp, f1):
-    est = grasped(rig, grasp)
+    # A fine tolerance: the forward rebuilds at every F1 here, so the residual is exact.
+    est = grasped(rig, grasp, stiffness_tolerance=0.01)
     stiffness, expected = library(rig, grasp, f1)
     est.on_external(T0 + MS, f1, T0 + MS)
-    inference = est.on_orientation(T0 + 2 * MS, turned(REFERENCE, expected.displacement[3:]),
-                                   T0 + 2 * MS)
+    # With load sharing the inverse takes the contact loads from its own last answer: a fixed
+    # point it reaches in a few samples, to a tenth of stiffness_tolerance in the loads.
+    for k in range(6):
+        inference = est.on_orientation(T0 + (2 + k) * MS,
+                                       turned(REFERENCE, expected.displacement[3:]),
+                                       T0 + (2 + k) * MS)
     library_estimate = stiffness.infer_force(expected.displacement[3:],
                                              rig.external_force.point,
                                              rig.external_force.direction)
-    assert inference.magnitude == pytest.approx(library_estimate.magnitude, rel=1e-9)
-    assert inference.magnitude == pytest.approx(f1, rel=1e-9)
-    np.testing.assert_allclose(inference.force, library_estimate.force, rtol=1e-9, atol=1e-12)
+    assert library_estimate.magnitude == pytest.approx(f1, rel=1e-9)
+    assert inference.magnitude == pytest.approx(f1, rel=1e-3)
+    np.testing.assert_allclose(inference.force, library_estimate.force, rtol=1e-3, atol=1e-12)
     np.testing.assert_allclose(inference.moment,
-                               np.cross(rig.external_force.point, library_estimate.force),
+                               np.cross(rig.external_force.point, inference.force),
                                rtol=1e-9, atol=1e-12)
     at_inferred = stiffness.predict(library_estimate.force, rig.external_force.point)
     np.testing.assert_allclose(inference.contact_wrenches, at_inferred.contact_wrenches_object,
-                               rtol=1e-9, atol=1e-9)
+                               rtol=2e-3, atol=2e-3)
     np.testing.assert_allclose(inference.rotation, expected.displacement[3:], rtol=1e-9,
                                atol=1e-15)
     np.testing.assert_allclose(inference.residual, 0.0, atol=1e-12)
-    assert inference.condition == pytest.approx(library_estimate.condition, rel=1e-12)
+    assert inference.condition == pytest.approx(library_estimate.condition, rel=1e-2)
+
+
+def test_the_paper_model_inverse_is_exact_in_one_sample(rig):
+    paper = paper_model(rig)
+    est = grasped(paper, 30.0)
+    stiffness, expected = library(paper, 30.0, 5.0)
+    inference = est.on_orientation(T0 + 2 * MS, turned(REFERENCE, expected.displacement[3:]),
+                                   T0 + 2 * MS)
+    assert inference.magnitude == pytest.approx(5.0, rel=1e-9)
+    at_inferred = stiffness.predict(inference.force, rig.external_force.point)
+    np.testing.assert_allclose(inference.contact_wrenches, at_inferred.contact_wrenches_object,
+                               rtol=1e-9, atol=1e-9)
+
+
+def paper_model(rig):
+    """Return the rig under the paper's model: no held fingertip, equal contact loads."""
+    raw = dict(rig.raw)
+    raw['contact_model'] = {**raw['contact_model'], 'force_controlled': None,
+                            'load_sharing': 'equal'}
+    return parse_rig(raw, 'paper model')
 
 
 def test_the_residual_is_measured_less_predicted_and_unexplained_turn_is_kept(rig):
+    rig = paper_model(rig)
     est = grasped(rig)
     _, expected = library(rig, 30.0, 4.0)
     est.on_external(T0 + MS, 4.0, T0 + MS)

@@ -71,6 +71,10 @@ def mutate(raw, path, value):
     (('grasp_force',), float('nan'), r'grasp_force: must be a finite number'),
     (('object', 'edge_length'), True, r'object\.edge_length: must be a number'),
     (('objekt',), {}, r'objekt: unknown key'),
+    (('contact_model', 'load_sharing'), 'even', r'contact_model\.load_sharing: must be one of'),
+    (('contact_model', 'force_controlled'), 3, r'contact_model\.force_controlled: must be a '),
+    (('contact_model', 'force_controlled'), 'left',
+     r'contact_model\.force_controlled: names no fingertip'),
 ])
 def test_bad_values_are_named(raw, path, value, message):
     with pytest.raises(ConfigError, match='rig.yaml: ' + message):
@@ -118,3 +122,48 @@ def test_messages_name_the_key_once_and_handle_odd_files(raw, tmp_path):
     with pytest.raises(ConfigError) as info:
         parse_rig(long_value)
     assert len(str(info.value)) < 120
+
+
+def _paper(raw):
+    return parse_rig(mutate(mutate(raw, ('contact_model', 'force_controlled'), None),
+                            ('contact_model', 'load_sharing'), 'equal'))
+
+
+def test_a_held_fingertip_yields_along_its_normal_and_doubles_the_grasp_axis_compliance(raw):
+    """Condensing the held fingertip's normal leaves one contact spring along x, not two."""
+    paper = _paper(raw)
+    held = parse_rig(mutate(raw, ('contact_model', 'load_sharing'), 'equal'))
+    wrench = paper.external_wrench(5.0)
+    d_paper = paper.grasp_model().stiffness(30.0).displacement(wrench)
+    stiffness = held.grasp_model().stiffness(30.0)
+    d_held = stiffness.displacement(wrench)
+    assert d_held[0] == pytest.approx(2.0 * d_paper[0], rel=1e-9)
+    # The symmetric contacts do not couple x with the turns: those stay the paper's.
+    assert d_held[3:] == pytest.approx(d_paper[3:], rel=1e-9, abs=1e-15)
+    # The held contact keeps its preload: all of F1 along x is the fixed contact's.
+    normals = stiffness.predict_wrench(wrench).contact_wrenches[:, 2]
+    assert normals == pytest.approx([30.0, 25.0], rel=1e-9)
+
+
+def test_load_sharing_needs_a_held_fingertip(raw):
+    rig = parse_rig(mutate(raw, ('contact_model', 'force_controlled'), None))
+    with pytest.raises(ConfigError, match='load_sharing balance needs two fingertips'):
+        rig.grasp_model()
+
+
+def test_load_sharing_takes_each_contact_at_its_own_normal_force(raw):
+    rig = load_rig(RIG)
+    model = rig.grasp_model()
+    along = model.external_along(10.0 * rig.external_force.direction)
+    assert along == pytest.approx(-10.0)
+    assert model.contact_loads(30.0, along) == pytest.approx([30.0, 20.0])
+    states = model.contact_states(30.0, along)
+    equal = _paper(raw).grasp_model()
+    assert states[0].area == pytest.approx(equal.contact_states(30.0)[0].area)
+    assert states[1].area == pytest.approx(equal.contact_states(20.0)[1].area)
+    # The unloaded contact is softer, so the cube turns more than at equal loads.
+    turn = model.stiffness(30.0, along).displacement(rig.external_wrench(10.0))[4]
+    turn_equal = model.stiffness(30.0).displacement(rig.external_wrench(10.0))[4]
+    assert abs(turn) > abs(turn_equal) * 1.03
+    with pytest.raises(ConfigError, match='normal force'):
+        model.stiffness(30.0, -30.0)  # F1 would unload the fixed contact entirely

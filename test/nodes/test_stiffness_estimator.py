@@ -111,11 +111,31 @@ class Outputs:
             store.clear()
 
 
+def paper_model(raw: dict) -> dict:
+    """Return a rig's YAML data with the paper's model: no held fingertip, equal loads."""
+    raw = dict(raw)
+    raw['contact_model'] = {**raw['contact_model'], 'force_controlled': None,
+                            'load_sharing': 'equal'}
+    return raw
+
+
+@pytest.fixture(scope='module')
+def paper_rig(tmp_path_factory):
+    """Write the default rig under the paper's model, whose inverse is exact in one sample."""
+    import yaml
+
+    path = tmp_path_factory.mktemp('rig') / 'paper_rig.yaml'
+    path.write_text(yaml.safe_dump(paper_model(yaml.safe_load(RIG.read_text()))))
+    return path
+
+
 @pytest.fixture
-def estimator(ros):
+def estimator(ros, paper_rig):
     node = StiffnessEstimatorNode(context=ros, cli_args=REMAPS, parameter_overrides=[
-        Parameter('auto_reference', value=False), Parameter('inverse_rate', value=1000.0)])
+        Parameter('auto_reference', value=False), Parameter('inverse_rate', value=1000.0),
+        Parameter('rig_file', value=str(paper_rig))])
     s = Spun(ros, node, 'est_probe', 'softgrip stiffness_estimator est')
+    s.rig = paper_rig
     s.feed = Feeder(s.probe)
     s.out = Outputs(s.probe)
     yield s
@@ -129,7 +149,7 @@ def vec(v) -> np.ndarray:
 
 def test_outputs_equal_the_model_library(estimator):
     s = estimator
-    rig = load_rig(RIG)
+    rig = load_rig(s.rig)
     stiffness = rig.grasp_model().stiffness(30.0)
     assert wait_for(lambda: s.out.stiffness and s.out.condition)
     matrix = s.out.stiffness[-1]
@@ -231,7 +251,7 @@ def test_a_bad_model_parameter_is_refused_and_the_old_model_stays(estimator):
     assert s.node.set_parameters([Parameter('fingertips.moving.youngs_modulus',
                                             value=0.3e6)])[0].successful
     assert wait_for(lambda: len(s.out.stiffness) == 2)
-    expected = rig_with_overrides(load_rig(RIG), {'fingertips.moving.youngs_modulus': 0.3e6})
+    expected = rig_with_overrides(load_rig(s.rig), {'fingertips.moving.youngs_modulus': 0.3e6})
     np.testing.assert_allclose(np.reshape(s.out.stiffness[-1].data, (6, 6)),
                                expected.grasp_model().stiffness(30.0).matrix, rtol=1e-12)
     # A setting the estimator owns is checked too; one it does not own is left alone.
@@ -354,7 +374,9 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
             # The reference is captured by itself once the grasp has held steady for a second.
             wait_for(lambda r=references: node.core.references > r or not running(), 30)
             if node.core.references > references and running():
-                break
+                time.sleep(0.5)  # and both loops still run a moment later, as the sweep begins
+                if running():
+                    break
             attempts.append((dict(node.core.withheld), {n: f[-1:] for n, f in faults.items()}))
             setpoints['grasp_force_controller'].publish(Float64(data=0.0))
             time.sleep(1.0)
@@ -418,7 +440,7 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
 def test_unnamed_fingertips_keep_their_own_materials(ros, tmp_path):
     import yaml
 
-    raw = yaml.safe_load(RIG.read_text())
+    raw = paper_model(yaml.safe_load(RIG.read_text()))  # unnamed: no fingertip to hold
     for tip in raw['fingertips']:
         del tip['name']
     raw['fingertips'][1]['youngs_modulus'] = 0.3e6

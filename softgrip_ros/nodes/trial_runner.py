@@ -1,0 +1,458 @@
+"""`softgrip trial run`: a protocol on the rig, recorded to a bag, then reported.
+
+The ROS side of :mod:`softgrip_ros.trials.runner`: :class:`RosRig` drives the suite's nodes
+over their topics and services (setpoints, ``~/enable``, the estimator's
+``~/capture_reference``), publishes trial events and metadata, and a
+:class:`~softgrip_ros.nodes.recorder.TopicRecorder` records the graph. With ``fake=True`` the
+suite is brought up on the fake rig first (:class:`~softgrip_ros.trials.suite.FakeSuite`),
+once per configuration, with that configuration's fingertips in the simulation; without it
+the runner drives nodes already running and asks the operator to fit each configuration's
+fingertips.
+
+SIGINT and SIGTERM are the runner's own (rclpy's handlers are off): either one ends the trial
+with both setpoints zero, both controllers disabled and the bag closed, in that order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+import datetime
+import json
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Any, TextIO
+
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64, String
+from std_srvs.srv import SetBool, Trigger
+
+from softgrip_ros import __version__
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.model.rig import load_rig, parse_rig, safe_load_yaml
+from softgrip_ros.nodes.recorder import TopicRecorder
+from softgrip_ros.resources import config_file
+from softgrip_ros.trials.bag import BagWriter
+from softgrip_ros.trials.protocol import (
+    Configuration,
+    Protocol,
+    find_protocol,
+    load_protocol,
+    rig_for,
+    rig_yaml,
+)
+from softgrip_ros.trials.runner import GRASP, PUSH, Progress, TrialError, TrialRunner, TrippedError
+from softgrip_ros.trials.suite import FakeSuite
+
+EVENT_TOPIC = '/softgrip/trial/event'
+METADATA_TOPIC = '/softgrip/trial/metadata'
+CONTROLLERS = {GRASP: 'grasp_force_controller', PUSH: 'push_force_controller'}
+CALIBRATION_TOPICS = ('/imu/calibration', '/grasp_load_cell/calibration',
+                      '/push_load_cell/calibration')
+#: Events are few and the recorder may subscribe late: keep them all for late joiners.
+EVENTS_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+FRESH = 0.5          # s: an older grasp-force sample is not "the grasp force now"
+ENABLE_TIMEOUT = 30.0
+SETTLE = 0.5         # s an enabled controller must stay unfaulted
+SUITE_READY_TIMEOUT = 90.0
+
+
+def git_revision() -> str:
+    """Return the source tree's git revision (with '-dirty'), or 'unknown' if not from git."""
+    source = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(['git', '-C', str(source), 'describe', '--always', '--dirty',
+                              '--abbrev=40'], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return 'unknown'
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else 'unknown'
+
+
+def default_output(protocol: Protocol, root: Path = Path('trials')) -> Path:
+    """Return trials/<UTC time>-<protocol>/, the default output folder."""
+    now = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+    return root / f'{now}-{protocol.name}'
+
+
+class RosRig:
+    """The runner's :class:`~softgrip_ros.trials.runner.Rig` over the suite's ROS interfaces."""
+
+    def __init__(self, context: Any, recorder: TopicRecorder, *, fake: bool, out: Path,
+                 run_dir: Path | None, ask: Callable[[str], None],
+                 fake_parameters: dict[str, dict[str, str]] | None = None) -> None:
+        self.context = context
+        self.recorder = recorder
+        self.fake = fake
+        self.out = out
+        self.run_dir = run_dir
+        self.ask = ask
+        self.fake_parameters = fake_parameters or {}
+        self.suite: FakeSuite | None = None
+        self._configured: tuple[str, str] | None = None
+        self.node = rclpy.create_node('softgrip_trial', context=context,
+                                      use_global_arguments=False)
+        n = self.node
+        self._setpoints = {k: n.create_publisher(Float64, f'/{c}/setpoint', 10)
+                           for k, c in CONTROLLERS.items()}
+        self._enable = {k: n.create_client(SetBool, f'/{c}/enable')
+                        for k, c in CONTROLLERS.items()}
+        self._capture = n.create_client(Trigger, '/stiffness_estimator/capture_reference')
+        self._reset = n.create_client(Trigger, '/fake_rig/reset_cube')
+        self._relevel = n.create_client(Trigger, '/imu_driver/reset_orientation')
+        self._estimator_params = n.create_client(SetParameters,
+                                                 '/stiffness_estimator/set_parameters')
+        self._events = n.create_publisher(String, EVENT_TOPIC, EVENTS_QOS)
+        self._metadata = n.create_publisher(String, METADATA_TOPIC, LATCHED)
+        self._lock = threading.Lock()
+        self._grasp: tuple[float, float] | None = None       # (force N, monotonic time)
+        self._faults: dict[str, str] = {k: '' for k in CONTROLLERS}
+        self.calibrations: dict[str, str] = {}
+        n.create_subscription(WrenchStamped, '/grasp_load_cell/force', self._on_grasp,
+                              qos_profile_sensor_data)
+        for key, controller in CONTROLLERS.items():
+            n.create_subscription(String, f'/{controller}/fault',
+                                  lambda m, k=key: self._on_fault(k, m.data), LATCHED)
+        for topic in CALIBRATION_TOPICS:
+            n.create_subscription(String, topic,
+                                  lambda m, t=topic: self.calibrations.__setitem__(t, m.data),
+                                  LATCHED)
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(n)
+        self._thread = threading.Thread(target=self._spin, name='trial-runner', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.1)
+            except Exception:  # noqa: BLE001 - shutdown races only; the runner goes on
+                if not self.context.ok():
+                    return
+
+    def _on_grasp(self, message: WrenchStamped) -> None:
+        with self._lock:
+            self._grasp = (message.wrench.force.x, time.monotonic())
+
+    def _on_fault(self, key: str, fault: str) -> None:
+        with self._lock:
+            self._faults[key] = fault
+
+    def publish_metadata(self, metadata: dict[str, Any]) -> None:
+        """Publish the trial's metadata (latched)."""
+        self._metadata.publish(String(data=json.dumps(metadata, sort_keys=True)))
+
+    def event(self, payload: dict[str, Any]) -> None:
+        """Publish one trial event."""
+        self._events.publish(String(data=json.dumps({'time': time.time(), **payload})))
+
+    def _call(self, client: Any, request: Any, timeout: float) -> Any:
+        if not client.wait_for_service(timeout_sec=timeout):
+            return None
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return future.result() if future.done() else None
+
+    def configure(self, configuration: Configuration, rig_text: str) -> None:
+        """Bring the fake suite up with the configuration, or ask the operator to fit it."""
+        if self.fake:
+            # A retry of the same configuration keeps the suite: starting eight processes
+            # loads this machine more than anything in a trial, and that is when a
+            # controller is most likely to see a late sample.
+            if (self.suite is None or self.suite.dead()
+                    or self._configured != (configuration.name, rig_text)):
+                self._restart_suite(configuration, rig_text)
+                self._configured = (configuration.name, rig_text)
+            else:
+                self._reset_cube()
+        else:
+            self.ask(f'fit the {configuration.diameter * 1e3:g} mm fingertips of E = '
+                     f'{configuration.youngs_modulus / 1e6:g} MPa (configuration '
+                     f'{configuration.name}), then press Enter')
+            self._set_estimator_model(configuration, rig_text)
+        self._wait_ready()
+
+    def _restart_suite(self, configuration: Configuration, rig_text: str) -> None:
+        if self.suite is not None:
+            self.suite.stop()
+        rigs = self.out / 'rigs'
+        rigs.mkdir(parents=True, exist_ok=True)
+        rig_file = rigs / f'{configuration.name}.yaml'
+        rig_file.write_text(rig_text)
+        assert self.run_dir is not None
+        run = self.run_dir / configuration.name
+        nodes = (*FakeSuite.__dataclass_fields__['nodes'].default, 'stiffness_estimator')
+        self.suite = FakeSuite(run, self.out / 'logs' / configuration.name, rig_file=rig_file,
+                               nodes=nodes, parameters=self.fake_parameters,
+                               new_session=True)
+        self.suite.start()
+        with self._lock:
+            self._grasp = None
+
+    def _reset_cube(self) -> None:
+        """Seat the cube again after a failed attempt (a dropped grasp may have spun it)."""
+        deadline = time.monotonic() + 5.0
+        message = 'no answer'
+        while time.monotonic() < deadline:
+            answer = self._call(self._reset, Trigger.Request(), 5.0)
+            if answer is not None and answer.success:
+                break
+            message = answer.message if answer is not None else message
+            time.sleep(0.1)
+        else:
+            raise TrialError(f'the fake rig did not seat the cube again: {message}')
+        # The cube jumped back: the IMU's filter must level again, as after a hand re-seat.
+        answer = self._call(self._relevel, Trigger.Request(), 5.0)
+        if answer is None or not answer.success:
+            raise TrialError('the IMU driver did not reset its orientation (no '
+                             '/imu_driver/reset_orientation)')
+        time.sleep(0.5)  # the new orientation settles before the reference is taken
+
+    def _set_estimator_model(self, configuration: Configuration, rig_text: str) -> None:
+        rig = parse_rig(safe_load_yaml(rig_text), f'configuration {configuration.name}')
+        parameters = []
+        for tip in rig.fingertips:
+            for key, value in (('diameter', configuration.diameter),
+                               ('youngs_modulus', configuration.youngs_modulus)):
+                parameters.append(ParameterMsg(
+                    name=f'fingertips.{tip.name}.{key}',
+                    value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                         double_value=float(value))))
+        answer = self._call(self._estimator_params, SetParameters.Request(parameters=parameters),
+                            10.0)
+        if answer is None:
+            raise TrialError('the stiffness estimator is not running (no '
+                             '/stiffness_estimator/set_parameters): start it first')
+        refused = [r.reason for r in answer.results if not r.successful]
+        if refused:
+            raise TrialError(f'the estimator refused the fingertips: {refused[0]}')
+
+    def _wait_ready(self) -> None:
+        """Wait until forces, the IMU and the estimator are all flowing."""
+        deadline = time.monotonic() + SUITE_READY_TIMEOUT
+        needed = ('/imu/data', '/grasp_load_cell/force', '/push_load_cell/force')
+        while True:
+            counts = self.recorder.counts()
+            estimator = self.node.count_publishers('/stiffness_estimator/displacement') > 0
+            if (all(counts.get(t, 0) > 0 for t in needed) and self.grasp_force() is not None
+                    and estimator):
+                before = counts.get('/imu/data', 0)
+                time.sleep(0.3)
+                if self.recorder.counts().get('/imu/data', 0) > before:
+                    return
+            if self.suite is not None and self.suite.dead():
+                dead = self.suite.dead()[0]
+                raise TrialError(f'{dead} exited: {self.suite.tail(dead)}')
+            if time.monotonic() > deadline:
+                missing = [t for t in needed if not counts.get(t)] + (
+                    [] if estimator else ['/stiffness_estimator/displacement'])
+                raise TrialError(f'the suite is not ready after {SUITE_READY_TIMEOUT:.0f} s: '
+                                 f'nothing yet on {", ".join(missing) or "the grasp force"}')
+            time.sleep(0.1)
+
+    def enable(self, controller: str) -> None:
+        """Enable a controller, trying again until it holds for SETTLE s unfaulted."""
+        deadline = time.monotonic() + ENABLE_TIMEOUT
+        answers: list[str] = []
+        while time.monotonic() < deadline:
+            answer = self._call(self._enable[controller], SetBool.Request(data=True), 5.0)
+            if answer is not None:
+                answers.append(answer.message)
+                if answer.success:
+                    time.sleep(SETTLE)
+                    if not self.fault():
+                        return
+            time.sleep(0.2)
+        raise TrialError(f'{CONTROLLERS[controller]} could not be enabled in '
+                         f'{ENABLE_TIMEOUT:.0f} s: {answers[-1] if answers else "no service"}')
+
+    def set_force(self, controller: str, newtons: float) -> None:
+        """Publish a setpoint."""
+        self._setpoints[controller].publish(Float64(data=float(newtons)))
+
+    def make_safe(self) -> None:
+        """Zero both setpoints, disable both controllers; never raises."""
+        for key in CONTROLLERS:
+            try:
+                self.set_force(key, 0.0)
+            except Exception:  # noqa: BLE001 - safety first: try the other one too
+                pass
+        for key in CONTROLLERS:
+            try:
+                self._call(self._enable[key], SetBool.Request(data=False), 2.0)
+            except Exception:  # noqa: BLE001
+                pass
+
+    def grasp_force(self) -> float | None:
+        """Return the latest grasp force if fresh."""
+        with self._lock:
+            if self._grasp is None or time.monotonic() - self._grasp[1] > FRESH:
+                return None
+            return self._grasp[0]
+
+    def fault(self) -> str:
+        """Return the first controller fault seen, or ''."""
+        with self._lock:
+            return next((f'{CONTROLLERS[k]}: {f}' for k, f in self._faults.items() if f), '')
+
+    def capture_reference(self) -> None:
+        """Call the estimator's ~/capture_reference."""
+        answer = self._call(self._capture, Trigger.Request(), 10.0)
+        if answer is None:
+            raise TrialError('no answer from /stiffness_estimator/capture_reference')
+        if not answer.success:
+            raise TrippedError(f'the estimator did not capture a reference: {answer.message}')
+
+    def close(self) -> None:
+        """Stop spinning, destroy the node and stop the fake suite."""
+        self._executor.shutdown(timeout_sec=1.0)
+        self._thread.join(timeout=5.0)
+        self.node.destroy_node()
+        if self.suite is not None:
+            self.suite.stop()
+
+
+class ProgressBar:
+    """One status line: step i/n, configuration, step, and a bar for the time held."""
+
+    def __init__(self, stream: TextIO = sys.stderr) -> None:
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last = ''
+
+    def __call__(self, p: Progress) -> None:
+        """Show one progress report."""
+        step = p.step
+        what = {'set_external': f'F1 -> {step.value:g} N', 'hold': f'hold F1 = {step.value:g} N',
+                'set_grasp': f'grasp -> {step.value:g} N'}.get(step.kind, step.kind)
+        line = (f'[{p.index + 1:3d}/{p.total}] {step.configuration.name} '
+                f'(try {p.attempt}) {what}')
+        if step.kind in ('hold', 'wait_steady'):
+            span = step.duration
+            done = min(p.held / span, 1.0) if span else 1.0
+            line += f' [{"#" * round(done * 20):<20}] {p.held:4.1f}/{span:g} s'
+        if self.tty:
+            self.stream.write('\r' + line.ljust(len(self._last)))
+            self.stream.flush()
+        elif step.kind != self._last.split(' ', 3)[-1] and p.held == 0.0:
+            self.stream.write(line + '\n')
+        self._last = line
+
+    def done(self) -> None:
+        """End the status line."""
+        if self.tty and self._last:
+            self.stream.write('\n')
+            self.stream.flush()
+
+
+def _raise_interrupt(signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _ask_operator(prompt: str) -> None:
+    print(f'softgrip trial: {prompt}', file=sys.stderr)
+    if not sys.stdin.isatty():
+        raise TrialError('the operator must fit the fingertips, but stdin is not a terminal '
+                         '(fit them and pass --assume-fitted)')
+    sys.stdin.readline()
+
+
+def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str | None,
+              assume_fitted: bool = False, segment_seconds: float = 2.0,
+              fake_parameters: dict[str, dict[str, str]] | None = None,
+              progress: Callable[[Progress], None] | None = None) -> Path:
+    """Run a trial and record it; return the output folder (the report is made by the caller).
+
+    Every way out leaves the rig safe and the bag closed; KeyboardInterrupt (Ctrl-C, SIGINT,
+    SIGTERM) is re-raised after that.
+    """
+    protocol_path = find_protocol(protocol_name)
+    protocol = load_protocol(protocol_path)
+    base = load_rig(rig_file or str(config_file('rig.yaml')))
+    rig_texts = {c.name: rig_yaml(rig_for(c, base)) for c in protocol.configurations}
+    out = out if out is not None else default_output(protocol)
+    if out.exists() and any(out.iterdir()):
+        raise SoftgripError(f'{out} exists and is not empty: choose another --out')
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copy(protocol_path, out / 'protocol.yaml')
+    metadata = {
+        'protocol': protocol.name,
+        'protocol_file': str(protocol_path),
+        'protocol_yaml': Path(protocol_path).read_text(),
+        'rig_file': str(rig_file or config_file('rig.yaml')),
+        'rigs': rig_texts,
+        'mode': 'fake' if fake else 'rig',
+        'pose_topic': '/fake_rig/truth/pose',
+        'package_version': __version__,
+        'git_revision': git_revision(),
+        'started': datetime.datetime.now(datetime.timezone.utc).isoformat(),
+    }
+    writer = BagWriter(out / 'bag', segment_seconds=segment_seconds,
+                       custom_data={f'softgrip.{k}': v if isinstance(v, str) else json.dumps(v)
+                                    for k, v in metadata.items()})
+    previous = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    recorder = TopicRecorder(context, writer)
+    rig = None
+    run_dir = Path(tempfile.mkdtemp(prefix='softgrip-trial-')) if fake else None
+    ask = (lambda _prompt: None) if assume_fitted else _ask_operator
+    try:
+        recorder.start()
+        rig = RosRig(context, recorder, fake=fake, out=out, run_dir=run_dir, ask=ask,
+                     fake_parameters=fake_parameters)
+        rig.publish_metadata(metadata)
+        runner = TrialRunner(protocol, rig, rig_texts, progress=progress)
+        try:
+            runner.run()
+        finally:
+            if rig.calibrations:
+                writer.set_custom_data('softgrip.calibrations', json.dumps(rig.calibrations))
+            time.sleep(0.3)  # the last events and samples reach the recorder
+    finally:
+        for s in previous:  # cleanup is bounded by timeouts; a second Ctrl-C must not cut it
+            signal.signal(s, signal.SIG_IGN)
+        # The order is the safety promise: the rig is safe (run() did that), then the bag is
+        # closed, and only then do the fake nodes go.
+        recorder.stop()
+        writer.close()
+        if rig is not None:
+            rig.close()
+        rclpy.try_shutdown(context=context)
+        if run_dir is not None:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return out
+
+
+def main(args: list[str] | None = None) -> None:
+    """``ros2 run softgrip_ros trial_runner PROTOCOL [options]``: ``softgrip trial run``."""
+    from softgrip_ros.cli import main as cli_main
+    from softgrip_ros.cli import strip_ros_args
+
+    raise SystemExit(cli_main(['trial', 'run', *strip_ros_args(
+        sys.argv[1:] if args is None else args)]))

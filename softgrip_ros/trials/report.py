@@ -1,0 +1,418 @@
+"""A trial's report, rebuilt from its bag alone: steady values per step, errors, plots.
+
+What is read (docs/TRIALS.md explains every number):
+
+- the trial events (``/softgrip/trial/event``) cut the bag into holds: each hold's last
+  ``record`` seconds are its steady state; of each configuration, the last attempt that
+  reached ``release`` counts;
+- the metadata (bag ``custom_data``) gives the protocol and each configuration's rig file;
+- measured pose: the pose topic (the fake rig's ground truth by default; on the real rig a
+  camera or motion-capture PoseStamped), relative to its mean over the ``REFERENCE_WINDOW``
+  before the reference was captured: translation difference and rotation vector of
+  ``R_ref^-1 R``; the IMU's rotation since the reference (the estimator's
+  ``~/measured_rotation``) is reported beside it;
+- predicted: the estimator's ``~/displacement`` screw; inferred F1: its
+  ``~/inferred_external_force`` along the rig's F1 direction; applied F1 and the grasp force:
+  the load cells.
+
+Errors, per configuration: for each component the least-squares slope against the applied
+F1, measured and predicted, and their relative difference, over the components whose
+predicted slope is at least ``ELIGIBLE`` of the largest in its group (translations, rotations);
+position and angle error are each group's largest; force error is the RMS relative error of
+the inferred F1 over the steps with F1 >= ``FORCE_MIN``. The summary's top-level errors are
+the worst over configurations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+import yaml
+
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.model.rig import RigDescription, parse_rig, safe_load_yaml
+from softgrip_ros.trials.bag import read_bag, typestore
+
+COMPONENTS = ('dx', 'dy', 'dz', 'thx', 'thy', 'thz')
+ELIGIBLE = 0.10
+FORCE_MIN = 2.0          # N
+REFERENCE_WINDOW = 0.2   # s
+EVENT_TOPIC = '/softgrip/trial/event'
+ESTIMATOR = '/stiffness_estimator'
+TOPICS = {
+    'displacement': f'{ESTIMATOR}/displacement',
+    'inferred': f'{ESTIMATOR}/inferred_external_force',
+    'imu_rotation': f'{ESTIMATOR}/measured_rotation',
+    'push': '/push_load_cell/force',
+    'grasp': '/grasp_load_cell/force',
+}
+
+
+@dataclass
+class StepValues:
+    """One hold's steady state (means over its recording window)."""
+
+    configuration: str
+    f1_n: float                      # commanded
+    applied_f1_n: float
+    grasp_n: float
+    measured: list[float]            # dx dy dz (m), thx thy thz (rad)
+    predicted: list[float]
+    imu_rotation: list[float]        # rad
+    inferred_f1_n: float
+    samples: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the summary.json entry."""
+        return {'configuration': self.configuration, 'f1_n': self.f1_n,
+                'applied_f1_n': self.applied_f1_n, 'grasp_n': self.grasp_n,
+                'measured': self.measured, 'predicted': self.predicted,
+                'imu_rotation': self.imu_rotation, 'inferred_f1_n': self.inferred_f1_n,
+                'samples': self.samples}
+
+
+@dataclass
+class TrialData:
+    """What a bag holds for the report: metadata, events and the series it needs."""
+
+    metadata: dict[str, Any]
+    events: list[dict[str, Any]]
+    series: dict[str, tuple[np.ndarray, np.ndarray]]   # name -> (receive times s, values)
+    counts: dict[str, int]
+
+
+def _custom(reader: Any) -> dict[str, str]:
+    path = Path(reader.path) / 'metadata.yaml'
+    with open(path) as file:
+        info = yaml.safe_load(file)['rosbag2_bagfile_information']
+    return info.get('custom_data') or {}
+
+
+def load_trial(bag: str | Path) -> TrialData:
+    """Read what the report needs from a bag; one-line SoftgripError if it is not a trial."""
+    reader = read_bag(bag)
+    try:
+        custom = _custom(reader)
+        if 'softgrip.protocol' not in custom:
+            raise SoftgripError(f'{bag} is not a softgrip trial bag (no softgrip.protocol in '
+                                'its metadata)')
+        metadata = {}
+        for key, value in custom.items():
+            name = key.removeprefix('softgrip.')
+            try:
+                metadata[name] = json.loads(value) if name in ('rigs', 'calibrations') else value
+            except json.JSONDecodeError:
+                raise SoftgripError(f'{bag}: metadata {key} is not JSON') from None
+        pose_topic = metadata.get('pose_topic', '/fake_rig/truth/pose')
+        wanted = {**TOPICS, 'pose': pose_topic}
+        by_topic = {topic: name for name, topic in wanted.items()}
+        store = typestore()
+        rows: dict[str, list[tuple[float, list[float]]]] = {name: [] for name in wanted}
+        events: list[dict[str, Any]] = []
+        counts: dict[str, int] = {}
+        connections = [c for c in reader.connections
+                       if c.topic in by_topic or c.topic == EVENT_TOPIC]
+        for c in reader.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+        for connection, stamp, raw in reader.messages(connections=connections):
+            message = store.deserialize_cdr(raw, connection.msgtype)
+            if connection.topic == EVENT_TOPIC:
+                try:
+                    events.append(json.loads(message.data))
+                except json.JSONDecodeError:
+                    continue  # not ours; the report needs only the runner's events
+                continue
+            rows[by_topic[connection.topic]].append((stamp * 1e-9, _values(message)))
+    finally:
+        reader.close()
+    series = {}
+    for name, entries in rows.items():
+        entries.sort(key=lambda e: e[0])
+        series[name] = (np.array([e[0] for e in entries]),
+                        np.array([e[1] for e in entries]).reshape(len(entries), -1))
+    events.sort(key=lambda e: e.get('time', 0.0))
+    return TrialData(metadata, events, series, counts)
+
+
+def _values(message: Any) -> list[float]:
+    if hasattr(message, 'pose'):
+        p, q = message.pose.position, message.pose.orientation
+        return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+    if hasattr(message, 'twist'):
+        v, w = message.twist.linear, message.twist.angular
+        return [v.x, v.y, v.z, w.x, w.y, w.z]
+    if hasattr(message, 'wrench'):
+        f = message.wrench.force
+        return [f.x, f.y, f.z]
+    if hasattr(message, 'vector'):
+        v = message.vector
+        return [v.x, v.y, v.z]
+    raise SoftgripError(f'unexpected message {type(message).__name__} in a trial bag')
+
+
+def _window(series: tuple[np.ndarray, np.ndarray], start: float,
+            end: float) -> np.ndarray:
+    times, values = series
+    return values[(times >= start) & (times <= end)]
+
+
+def _rig(data: TrialData, configuration: str) -> RigDescription:
+    texts = data.metadata.get('rigs') or {}
+    if configuration not in texts:
+        raise SoftgripError(f'the bag has no rig file for configuration {configuration}')
+    return parse_rig(safe_load_yaml(texts[configuration]), f'configuration {configuration}')
+
+
+def _completed_attempts(events: list[dict[str, Any]]) -> dict[str, int]:
+    done: dict[str, int] = {}
+    for e in events:
+        if e.get('kind') == 'release':
+            done[e['configuration']] = int(e.get('attempt', 1))
+    return done
+
+
+def steady_values(data: TrialData) -> list[StepValues]:
+    """Return every completed hold's steady state, in order."""
+    steps: list[StepValues] = []
+    for configuration, attempt in _completed_attempts(data.events).items():
+        mine = [e for e in data.events if e.get('configuration') == configuration
+                and int(e.get('attempt', 1)) == attempt]
+        direction = _rig(data, configuration).external_force.direction
+        capture = next((e for e in mine if e['kind'] == 'capture_reference'), None)
+        if capture is None:
+            raise SoftgripError(f'configuration {configuration}: no capture_reference event')
+        poses = _window(data.series['pose'], capture['time'] - REFERENCE_WINDOW,
+                        capture['time'])
+        if not len(poses):
+            raise SoftgripError(f'configuration {configuration}: no pose on the pose topic '
+                                'when the reference was captured')
+        p_ref = poses[:, :3].mean(axis=0)
+        r_ref = Rotation.from_quat(poses[:, 3:]).mean()
+        for e in mine:
+            if e['kind'] != 'hold':
+                continue
+            end, start = e['time'], e['time'] - e['record']
+            window = {name: _window(data.series[name], start, end)
+                      for name in ('pose', *TOPICS)}
+            missing = [name for name, values in window.items() if not len(values)]
+            if missing:
+                raise SoftgripError(f'configuration {configuration}, F1 = {e["value"]:g} N: '
+                                    f'nothing on {", ".join(missing)} in the hold\'s window')
+            pose = window['pose']
+            turn = (r_ref.inv() * Rotation.from_quat(pose[:, 3:])).as_rotvec().mean(axis=0)
+            measured = [*(pose[:, :3].mean(axis=0) - p_ref), *turn]
+            steps.append(StepValues(
+                configuration, float(e['value']), float(window['push'][:, 0].mean()),
+                float(window['grasp'][:, 0].mean()), [float(v) for v in measured],
+                [float(v) for v in window['displacement'].mean(axis=0)],
+                [float(v) for v in window['imu_rotation'].mean(axis=0)],
+                float((window['inferred'] @ direction).mean()),
+                {name: len(values) for name, values in window.items()}))
+    return steps
+
+
+def slope(x: np.ndarray, y: np.ndarray) -> float:
+    """Return the least-squares slope of y against x (with an intercept)."""
+    if len(x) < 2 or np.ptp(x) == 0.0:
+        return math.nan
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def errors(steps: list[StepValues]) -> dict[str, Any]:
+    """Return one configuration's slopes and errors (see the module docstring)."""
+    f1 = np.array([s.applied_f1_n for s in steps])
+    measured = np.array([s.measured for s in steps])
+    predicted = np.array([s.predicted for s in steps])
+    m_slopes = [slope(f1, measured[:, i]) for i in range(6)]
+    p_slopes = [slope(f1, predicted[:, i]) for i in range(6)]
+    per_component: dict[str, Any] = {}
+    group_error: dict[str, float] = {}
+    for group, indices in (('position', range(0, 3)), ('angle', range(3, 6))):
+        largest = max(abs(p_slopes[i]) for i in indices)
+        worst = math.nan
+        for i in indices:
+            eligible = largest > 0.0 and abs(p_slopes[i]) >= ELIGIBLE * largest
+            error = (abs(m_slopes[i] - p_slopes[i]) / abs(p_slopes[i]) * 100.0
+                     if eligible else None)
+            per_component[COMPONENTS[i]] = {'measured_slope': m_slopes[i],
+                                            'predicted_slope': p_slopes[i],
+                                            'eligible': bool(eligible), 'error_pct': error}
+            if error is not None:
+                worst = error if math.isnan(worst) else max(worst, error)
+        group_error[group] = worst
+    forces = [(s.inferred_f1_n - s.applied_f1_n) / s.applied_f1_n for s in steps
+              if s.f1_n >= FORCE_MIN and s.applied_f1_n > 0.0]
+    force_error = (math.sqrt(sum(x * x for x in forces) / len(forces)) * 100.0
+                   if forces else math.nan)
+    return {'position_error_pct': group_error['position'],
+            'angle_error_pct': group_error['angle'], 'force_error_pct': force_error,
+            'components': per_component}
+
+
+def _finite(value: float) -> float | None:
+    return value if isinstance(value, float) and math.isfinite(value) else None
+
+
+def summarize(data: TrialData) -> dict[str, Any]:
+    """Return summary.json's content."""
+    steps = steady_values(data)
+    if not steps:
+        raise SoftgripError('the bag holds no completed configuration (no release event): '
+                            'nothing to report')
+    configurations: dict[str, Any] = {}
+    for name in dict.fromkeys(s.configuration for s in steps):
+        configurations[name] = errors([s for s in steps if s.configuration == name])
+
+    keys = ('position_error_pct', 'angle_error_pct', 'force_error_pct')
+    worst = {}
+    for key in keys:
+        values = [c[key] for c in configurations.values() if math.isfinite(c[key])]
+        worst[key] = max(values) if values else None
+    for c in configurations.values():
+        for key in keys:
+            c[key] = _finite(c[key])
+    return {
+        'protocol': data.metadata['protocol'],
+        'steps': [s.as_dict() for s in steps],
+        **worst,
+        'configurations': configurations,
+        'pose_topic': data.metadata.get('pose_topic'),
+        'package_version': data.metadata.get('package_version'),
+        'git_revision': data.metadata.get('git_revision'),
+        'mode': data.metadata.get('mode'),
+    }
+
+
+PAPER_CLAIMS = {'position_error_pct': 9.0, 'angle_error_pct': 5.58}
+UNITS = {'dx': ('mm', 1e3), 'dy': ('mm', 1e3), 'dz': ('mm', 1e3),
+         'thx': ('deg', math.degrees(1.0)), 'thy': ('deg', math.degrees(1.0)),
+         'thz': ('deg', math.degrees(1.0))}
+
+
+def _pct(value: float | None) -> str:
+    return 'n/a' if value is None else f'{value:.2f} %'
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """Return the steps and errors as the plain-text table the demo prints."""
+    lines = [f'{"configuration":<14} {"F1 N":>5} {"applied":>8} {"inferred":>8} '
+             f'{"thy deg meas/pred":>19} {"thz deg meas/pred":>19} {"dx mm meas/pred":>17}']
+    for s in summary['steps']:
+        m, p = s['measured'], s['predicted']
+        lines.append(
+            f'{s["configuration"]:<14} {s["f1_n"]:5.1f} {s["applied_f1_n"]:8.3f} '
+            f'{s["inferred_f1_n"]:8.3f} {math.degrees(m[4]):9.4f}/{math.degrees(p[4]):<9.4f} '
+            f'{math.degrees(m[5]):9.4f}/{math.degrees(p[5]):<9.4f} '
+            f'{m[0] * 1e3:8.4f}/{p[0] * 1e3:<8.4f}')
+    lines.append('')
+    for key, claim in (*PAPER_CLAIMS.items(), ('force_error_pct', None)):
+        label = key.removesuffix('_pct').replace('_', ' ')
+        verdict = ''
+        if claim is not None and summary[key] is not None:
+            beaten = 'beaten' if summary[key] < claim else 'not beaten'
+            verdict = f' (paper: < {claim:g} %: {beaten})'
+        lines.append(f'{label}: {_pct(summary[key])}{verdict}')
+    return '\n'.join(lines)
+
+
+def _markdown(summary: dict[str, Any], plots: list[str]) -> str:
+    out = [f'# Trial report: {summary["protocol"]}', '',
+           f'Mode: {summary.get("mode")}; measured pose from `{summary.get("pose_topic")}`; '
+           f'softgrip_ros {summary.get("package_version")} ({summary.get("git_revision")}). '
+           'Every number is explained in docs/TRIALS.md of softgrip_ros.', '',
+           "| error | this trial | paper's claim |", '|---|---|---|']
+    for key, claim in (*PAPER_CLAIMS.items(), ('force_error_pct', None)):
+        out.append(f'| {key} | {_pct(summary[key])} | '
+                   f'{"< " + format(claim, "g") + " %" if claim else "-"} |')
+    for name, c in summary['configurations'].items():
+        out += ['', f'## {name}', '',
+                f'position error {_pct(c["position_error_pct"])}, angle error '
+                f'{_pct(c["angle_error_pct"])}, force error {_pct(c["force_error_pct"])}', '',
+                '| component | measured slope | predicted slope | error | compared |',
+                '|---|---|---|---|---|']
+        for comp, v in c['components'].items():
+            unit, scale = UNITS[comp]
+            out.append(f'| {comp} | {v["measured_slope"] * scale:.5g} {unit}/N | '
+                       f'{v["predicted_slope"] * scale:.5g} {unit}/N | '
+                       f'{"-" if v["error_pct"] is None else format(v["error_pct"], ".2f") + " %"}'
+                       f' | {"yes" if v["eligible"] else "no (under 10 % of its group)"} |')
+        out += ['', '| F1 set N | applied N | inferred N | grasp N | ' + ' | '.join(
+            f'{comp} meas/pred {UNITS[comp][0]}' for comp in COMPONENTS) + ' |',
+            '|' + '---|' * 10]
+        for s in summary['steps']:
+            if s['configuration'] != name:
+                continue
+            cells = [f'{s["measured"][i] * UNITS[comp][1]:.4g} / '
+                     f'{s["predicted"][i] * UNITS[comp][1]:.4g}'
+                     for i, comp in enumerate(COMPONENTS)]
+            out.append(f'| {s["f1_n"]:g} | {s["applied_f1_n"]:.3f} | {s["inferred_f1_n"]:.3f} '
+                       f'| {s["grasp_n"]:.2f} | ' + ' | '.join(cells) + ' |')
+    if plots:
+        out += ['', '## Plots', ''] + [f'![{p}]({p})' for p in plots]
+    return '\n'.join(out) + '\n'
+
+
+def plot(summary: dict[str, Any], folder: Path) -> list[str]:
+    """Draw the displacement and force plots as PNG files; return their names."""
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    names = list(summary['configurations'])
+    figure, axes = pyplot.subplots(2, 3, figsize=(13, 7.5), constrained_layout=True)
+    for i, (comp, ax) in enumerate(zip(COMPONENTS, axes.flat)):
+        unit, scale = UNITS[comp]
+        for k, name in enumerate(names):
+            steps = [s for s in summary['steps'] if s['configuration'] == name]
+            f1 = [s['applied_f1_n'] for s in steps]
+            colour = f'C{k}'
+            ax.plot(f1, [s['measured'][i] * scale for s in steps], 'o', color=colour,
+                    label=f'{name} measured')
+            ax.plot(f1, [s['predicted'][i] * scale for s in steps], '-', color=colour,
+                    label=f'{name} predicted')
+        ax.set_xlabel('F1 (N)')
+        ax.set_ylabel(f'{comp} ({unit})')
+        ax.grid(True, alpha=0.3)
+    axes.flat[0].legend(fontsize='small')
+    figure.suptitle(f'{summary["protocol"]}: displacement against F1, measured (points) and '
+                    'predicted (lines)')
+    files = ['displacement.png']
+    figure.savefig(folder / files[0], dpi=90)
+    pyplot.close(figure)
+    figure, ax = pyplot.subplots(figsize=(6, 5), constrained_layout=True)
+    for k, name in enumerate(names):
+        steps = [s for s in summary['steps'] if s['configuration'] == name]
+        ax.plot([s['applied_f1_n'] for s in steps], [s['inferred_f1_n'] for s in steps], 'o-',
+                color=f'C{k}', label=name)
+    top = max(s['applied_f1_n'] for s in summary['steps'])
+    ax.plot([0, top], [0, top], 'k--', lw=0.8, label='inferred = applied')
+    ax.set_xlabel('applied F1 (N, load cell)')
+    ax.set_ylabel('inferred F1 (N, from the IMU through the model)')
+    ax.legend(fontsize='small')
+    ax.grid(True, alpha=0.3)
+    files.append('force.png')
+    figure.savefig(folder / files[1], dpi=90)
+    pyplot.close(figure)
+    return files
+
+
+def write_report(bag: str | Path, folder: str | Path | None = None,
+                 plots: bool = True) -> dict[str, Any]:
+    """Build summary.json, report.md and the plots from a bag into folder (default: beside it)."""
+    bag = Path(bag)
+    target = Path(folder) if folder is not None else bag.parent
+    summary = summarize(load_trial(bag))
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        names = plot(summary, target) if plots else []
+        (target / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+        (target / 'report.md').write_text(_markdown(summary, names))
+    except OSError as exc:
+        raise SoftgripError(f'cannot write the report into {target}: {exc.strerror}') from None
+    return summary

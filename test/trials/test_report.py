@@ -1,0 +1,106 @@
+"""The report's arithmetic on synthetic trial data: windows, slopes, eligibility, errors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.trials.report import TrialData, errors, steady_values, summarize
+
+RIG_TEXT = (Path(__file__).resolve().parents[2] / 'config/rig.yaml').read_text()
+#: Per newton: measured (dx, thy, thz) and predicted (dx, thy, thz).
+MEASURED = (-7e-5, -1.00e-3, 1.02e-3)
+PREDICTED = (-8e-5, -1.05e-3, 1.00e-3)
+
+
+def synthetic(f1_steps=(0.0, 2.0, 4.0, 6.0), inferred_gain=1.1, rate=100.0) -> TrialData:
+    """Return a trial in which each hold sits at exactly the linear responses above."""
+    events = [{'kind': 'capture_reference', 'configuration': 'a', 'attempt': 1,
+               'time': 10.0}]
+    times, pose, screw, inferred, push, grasp, imu = [], [], [], [], [], [], []
+    start = 10.0
+    base = Rotation.from_euler('z', 20, degrees=True)
+    t = 9.0
+    for k, f1 in enumerate(f1_steps):
+        end = start + 2.0 * (k + 1)
+        events.append({'kind': 'hold', 'configuration': 'a', 'attempt': 1, 'value': f1,
+                       'time': end, 'record': 0.5})
+        while t < end:
+            t += 1.0 / rate
+            value = f1 if t > 10.0 else 0.0
+            turn = Rotation.from_rotvec([0.0, MEASURED[1] * value, MEASURED[2] * value])
+            times.append(t)
+            pose.append([0.01 + MEASURED[0] * value, 0.0, 0.0,
+                         *(base * turn).as_quat()])
+            screw.append([PREDICTED[0] * value, 0, 0, 0, PREDICTED[1] * value,
+                          PREDICTED[2] * value])
+            inferred.append([-inferred_gain * value, 0.0, 0.0])  # F1 points along -x
+            push.append([value, 0.0, 0.0])
+            grasp.append([30.0, 0.0, 0.0])
+            imu.append([0.0, MEASURED[1] * value, MEASURED[2] * value])
+    events.append({'kind': 'release', 'configuration': 'a', 'attempt': 1, 'time': t})
+    at = np.array(times)
+    series = {name: (at, np.array(values)) for name, values in (
+        ('pose', pose), ('displacement', screw), ('inferred', inferred), ('push', push),
+        ('grasp', grasp), ('imu_rotation', imu))}
+    return TrialData({'protocol': 'tiny', 'rigs': {'a': RIG_TEXT}}, events, series, {})
+
+
+def test_steady_values_are_the_record_windows_relative_to_the_reference():
+    steps = steady_values(synthetic())
+    assert [s.f1_n for s in steps] == [0.0, 2.0, 4.0, 6.0]
+    last = steps[-1]
+    assert last.applied_f1_n == pytest.approx(6.0)
+    # Relative to the reference pose: the 10 mm offset and the 20 degree yaw are gone.
+    assert last.measured[0] == pytest.approx(6.0 * MEASURED[0], rel=1e-9)
+    assert last.measured[4:] == pytest.approx([6.0 * MEASURED[1], 6.0 * MEASURED[2]],
+                                              rel=1e-6)
+    assert last.predicted[4] == pytest.approx(6.0 * PREDICTED[1])
+    assert last.inferred_f1_n == pytest.approx(6.6)   # along the rig's F1 direction
+    assert last.samples['pose'] in (50, 51)  # 0.5 s at 100 Hz, ends included
+
+
+def test_errors_compare_slopes_over_the_components_that_matter():
+    result = errors(steady_values(synthetic()))
+    c = result['components']
+    assert c['dx']['eligible'] and not c['dy']['eligible'] and not c['dz']['eligible']
+    assert not c['thx']['eligible']
+    assert c['dx']['error_pct'] == pytest.approx(12.5, rel=1e-6)     # 7 against 8
+    assert c['thy']['error_pct'] == pytest.approx(100 * 0.05 / 1.05, rel=1e-4)
+    assert c['thz']['error_pct'] == pytest.approx(2.0, rel=1e-4)
+    assert result['position_error_pct'] == pytest.approx(12.5, rel=1e-6)
+    assert result['angle_error_pct'] == pytest.approx(100 * 0.05 / 1.05, rel=1e-4)
+    # RMS over F1 >= 2 N of (inferred - applied) / applied: 10 % at every step.
+    assert result['force_error_pct'] == pytest.approx(10.0, rel=1e-6)
+
+
+def test_the_summary_has_the_keys_scripts_rely_on():
+    summary = summarize(synthetic())
+    for key in ('protocol', 'steps', 'position_error_pct', 'angle_error_pct',
+                'force_error_pct'):
+        assert key in summary
+    step = summary['steps'][1]
+    assert set(step) >= {'f1_n', 'measured', 'predicted', 'inferred_f1_n'}
+    assert len(step['measured']) == 6 and len(step['predicted']) == 6
+    assert summary['configurations']['a']['position_error_pct'] == pytest.approx(12.5)
+
+
+def test_a_bag_without_a_completed_configuration_says_so():
+    data = synthetic()
+    data.events = [e for e in data.events if e['kind'] != 'release']
+    with pytest.raises(SoftgripError, match='no completed configuration'):
+        summarize(data)
+    data = synthetic()
+    data.series['pose'] = (np.array([]), np.zeros((0, 7)))
+    with pytest.raises(SoftgripError, match='no pose on the pose topic'):
+        summarize(data)
+
+
+def test_a_single_step_has_no_slope():
+    result = errors(steady_values(synthetic(f1_steps=(3.0,))))
+    assert math.isnan(result['position_error_pct'])

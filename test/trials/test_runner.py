@@ -1,0 +1,156 @@
+"""The trial runner's logic against an in-memory rig: order, steadiness, retries, safety."""
+
+from __future__ import annotations
+
+import pytest
+
+from softgrip_ros.trials.protocol import parse_protocol
+from softgrip_ros.trials.runner import GRASP, PUSH, TrialError, TrialRunner
+
+PROTOCOL = {
+    'protocol': 'tiny',
+    'configurations': [{'name': 'a', 'fingertip': {'diameter': 0.02, 'youngs_modulus': 1e6},
+                        'grasp_force': 30.0}],
+    'steady': {'tolerance': 0.3, 'time': 0.2, 'timeout': 2.0},
+    'external_force': {'from': 0.0, 'to': 2.0, 'step': 1.0, 'hold': 0.3, 'record': 0.1},
+}
+
+
+class Clock:
+    """Simulated time: sleep advances it."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 0.01)
+
+
+class MemoryRig:
+    """A rig whose grasp force follows its setpoint after ``lag`` s; it records every call."""
+
+    def __init__(self, clock: Clock, lag: float = 0.5) -> None:
+        self.clock = clock
+        self.lag = lag
+        self.calls: list[tuple] = []
+        self.events: list[dict] = []
+        self.setpoints = {GRASP: 0.0, PUSH: 0.0}
+        self.enabled = {GRASP: False, PUSH: False}
+        self.grasp_set_at = 0.0
+        self.trip_at: float | None = None
+        self.interrupt_at: float | None = None
+
+    def configure(self, configuration, rig_text):
+        self.calls.append(('configure', configuration.name))
+
+    def enable(self, controller):
+        self.enabled[controller] = True
+        self.calls.append(('enable', controller))
+
+    def set_force(self, controller, newtons):
+        if controller == GRASP and newtons != self.setpoints[GRASP]:
+            self.grasp_set_at = self.clock.now
+        self.setpoints[controller] = newtons
+        self.calls.append(('set', controller, newtons))
+
+    def make_safe(self):
+        self.setpoints = {GRASP: 0.0, PUSH: 0.0}
+        self.enabled = {GRASP: False, PUSH: False}
+        self.calls.append(('safe',))
+
+    def grasp_force(self):
+        if self.interrupt_at is not None and self.clock.now >= self.interrupt_at:
+            raise KeyboardInterrupt
+        if self.clock.now - self.grasp_set_at < self.lag:
+            return 0.0
+        return self.setpoints[GRASP]
+
+    def fault(self):
+        if self.trip_at is not None and self.clock.now >= self.trip_at:
+            self.trip_at = None
+            return 'grasp_force_controller: force data stale'
+        return ''
+
+    def capture_reference(self):
+        self.calls.append(('capture',))
+
+    def event(self, payload):
+        self.events.append(payload)
+
+
+def runner(rig: MemoryRig, clock: Clock, **kwargs) -> TrialRunner:
+    return TrialRunner(parse_protocol(PROTOCOL), rig, {'a': 'rig'}, clock=clock,
+                       sleep=clock.sleep, **kwargs)
+
+
+def kinds(rig: MemoryRig) -> list[str]:
+    return [e['kind'] for e in rig.events]
+
+
+def test_a_trial_runs_every_step_in_order_and_ends_safe():
+    clock = Clock()
+    rig = MemoryRig(clock)
+    shown = []
+    runner(rig, clock, progress=shown.append).run()
+    assert kinds(rig) == ['trial_start', 'configure', 'set_grasp', 'wait_steady',
+                          'capture_reference', *['set_external', 'record', 'hold'] * 3,
+                          'release', 'trial_end']
+    pushes = [c[2] for c in rig.calls if c[:2] == ('set', PUSH)]
+    assert pushes == [0.0, 0.0, 1.0, 2.0]
+    # The reference is taken only after the grasp held steady for steady.time.
+    capture = rig.calls.index(('capture',))
+    assert rig.calls.index(('set', GRASP, 30.0)) < capture
+    assert rig.calls[-1] == ('safe',) and rig.setpoints == {GRASP: 0.0, PUSH: 0.0}
+    holds = [e for e in rig.events if e['kind'] == 'hold']
+    assert [h['value'] for h in holds] == [0.0, 1.0, 2.0]
+    assert all(h['record'] == 0.1 and h['attempt'] == 1 for h in holds)
+    assert {p.index for p in shown} >= {0, len(parse_protocol(PROTOCOL).plan()) - 1}
+
+
+def test_a_trip_restarts_the_configuration_and_the_attempt_is_counted():
+    clock = Clock()
+    rig = MemoryRig(clock)
+    rig.trip_at = 0.9  # during the sweep of the first attempt
+    runner(rig, clock).run()
+    failed = [e for e in rig.events if e['kind'] == 'attempt_failed']
+    assert len(failed) == 1 and 'stale' in failed[0]['reason']
+    releases = [e for e in rig.events if e['kind'] == 'release']
+    assert [r['attempt'] for r in releases] == [2]
+    # Made safe at once when it tripped, before anything else.
+    trip = rig.events.index(failed[0])
+    assert ('safe',) in rig.calls
+    assert kinds(rig)[trip + 1] == 'configure'
+
+
+def test_a_grasp_that_never_settles_fails_the_trial_safely():
+    clock = Clock()
+    rig = MemoryRig(clock, lag=100.0)
+    with pytest.raises(TrialError, match='did not settle at 30 N'):
+        runner(rig, clock).run()
+    assert rig.calls[-1] == ('safe',)
+    assert kinds(rig)[-1] == 'trial_failed'
+
+
+def test_repeated_trips_give_up_after_the_attempts():
+    clock = Clock()
+    rig = MemoryRig(clock)
+
+    def always():
+        return 'push_force_controller: motor link lost'
+    rig.fault = always
+    with pytest.raises(TrialError, match='failed 2 times: .*motor link lost'):
+        runner(rig, clock, attempts=2).run()
+    assert rig.calls[-1] == ('safe',)
+
+
+def test_ctrl_c_makes_the_rig_safe_and_says_so():
+    clock = Clock()
+    rig = MemoryRig(clock)
+    rig.interrupt_at = 0.3
+    with pytest.raises(KeyboardInterrupt):
+        runner(rig, clock).run()
+    assert rig.calls[-1] == ('safe',)
+    assert kinds(rig)[-1] == 'trial_interrupted'
