@@ -214,10 +214,13 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
     bar = ProgressBar()
     started = time.monotonic()
     try:
+        scale = getattr(args, 'fake_stiffness_scale', 1.0)
+        if scale != 1.0 and not args.fake:
+            raise SoftgripError('--fake-stiffness-scale needs --fake: it sets the simulation')
         out = run_trial(args.protocol, fake=args.fake, rig_file=args.config,
                         out=Path(args.out) if args.out else None,
                         assume_fitted=args.assume_fitted, segment_seconds=args.segment_seconds,
-                        progress=bar)
+                        progress=bar, fake_stiffness_scale=scale)
     except KeyboardInterrupt:
         bar.done()
         print(f'{PROG}: interrupted: setpoints zero, controllers disabled, bag closed',
@@ -247,6 +250,79 @@ def cmd_report(args: argparse.Namespace) -> int:
     else:
         print(summary_table(summary))
         print(f'\nreport: {folder / "report.md"}')
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Fit the fingertip stiffness scale to recorded trials; write a calibrated rig file."""
+    from softgrip_ros.trials.report import configuration_rig, load_trial
+    from softgrip_ros.trials.stiffness_fit import calibrate, calibrated_rig_text
+
+    trials = {}
+    for bag in args.bags:
+        key = str(Path(bag))
+        if key in trials:
+            raise SoftgripError(f'{bag} is given twice')
+        trials[key] = load_trial(bag)
+    result = calibrate(trials)
+    first = next(iter(trials.values()))
+    rig = configuration_rig(first, next(iter(first.metadata['rigs'])))
+    out = (Path(args.out) if args.out
+           else Path(args.bags[0]).resolve().parent / 'calibrated_rig.yaml')
+    text = calibrated_rig_text(rig, result['scale'], list(trials))
+    try:
+        out.write_text(text)
+    except OSError as exc:
+        raise SoftgripError(f'cannot write {out}: {exc.strerror}') from None
+    result['rig_file'] = str(out)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+
+    def pct(e: dict[str, float]) -> str:
+        return f'{e["position_error_pct"]:.2f} / {e["angle_error_pct"]:.2f}'
+    print(f'fingertip modulus scale: {result["scale"]:.4f} (fitted to {len(trials)} trial(s))')
+    print('\nposition / angle error (%) of each configuration, before and after')
+    print(format_table(('trial', 'uncalibrated', 'calibrated'),
+                       [(r['trial'], pct(r['uncalibrated']), pct(r['calibrated']))
+                        for r in result['fit_on_all']]))
+    if result['cross_validation']:
+        print('\ncross-validation: fitted on one trial, tested on another')
+        print(format_table(('fit on', 'scale', 'tested on', 'uncalibrated', 'calibrated'),
+                           [(r['fit_on'], r['scale'], r['tested_on'], pct(r['uncalibrated']),
+                             pct(r['calibrated'])) for r in result['cross_validation']]))
+    else:
+        print('\ncross-validation needs two trials or more: give more bags')
+    print(f'\ncalibrated rig file: {out}')
+    return 0
+
+
+def cmd_validate_paper(args: argparse.Namespace) -> int:
+    """Compare the paper's Table 3 with the model, uncalibrated and calibrated."""
+    from softgrip_ros.trials.paper import validate
+
+    result = validate(load_rig(_rig_path(args)))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    m = result['measured']
+    print("the paper's Table 3 (section 4.1: D = 20 mm, E = 1 MPa, grasp 30 N), from its pixel "
+          f"coordinates: turn {m['turn_deg_per_n']:.4f} deg/N, translation "
+          f"{m['translation_mm_per_n']:.4f} mm/N")
+    print(f'stated geometry: {result["geometry"]}\n')
+    rows = []
+    for r in result['models']:
+        for when in ('uncalibrated', 'calibrated'):
+            v = r[when]
+            rows.append((r['model'], when if when == 'uncalibrated'
+                         else f'calibrated (E x {r["scale"]:.3f})', v['turn_deg_per_n'],
+                         v['translation_mm_per_n'], f'{v["angle_error_pct"]:.1f}',
+                         f'{v["position_error_pct"]:.1f}'))
+    print(format_table(('model', 'stiffness', 'turn deg/N', 'translation mm/N',
+                        'angle error %', 'position error %'), rows))
+    claims = result['paper_claims']
+    print(f"\nthe paper claims position error < {claims['position_error_pct']:g} % and angle "
+          f"error < {claims['angle_error_pct']:g} %; docs/TRIALS.md discusses these numbers")
     return 0
 
 
@@ -377,7 +453,25 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument('--segment-seconds', type=positive_float, default=2.0,
                      help='close a bag file this often; a killed run loses at most this much '
                           '(default 2 s)')
+    run.add_argument('--fake-stiffness-scale', type=positive_float, default=1.0,
+                     help="with --fake: the simulated fingertips' modulus times this, the "
+                          "model's left alone (a calibration study; default 1)")
     run.set_defaults(func=cmd_trial_run)
+
+    calibrate = commands.add_parser('calibrate', help='fit the fingertip stiffness to trials')
+    calibrate.add_argument('bags', nargs='+', help='trial bags (folders with metadata.yaml)')
+    calibrate.add_argument('--out', help="calibrated rig file (default: calibrated_rig.yaml "
+                                         "beside the first bag's folder)")
+    calibrate.add_argument('--json', action='store_true', help='print JSON')
+    calibrate.set_defaults(func=cmd_calibrate)
+
+    validate = commands.add_parser('validate', help="compare with the paper's measurements")
+    validate_commands = validate.add_subparsers(dest='validate_command', required=True,
+                                                parser_class=_Parser)
+    paper = validate_commands.add_parser('paper', help="the paper's Table 3 against the model")
+    paper.add_argument('--config', help='rig description (default: the installed rig.yaml)')
+    paper.add_argument('--json', action='store_true', help='print JSON')
+    paper.set_defaults(func=cmd_validate_paper)
 
     report = commands.add_parser('report', help="rebuild a trial's report from its bag")
     report.add_argument('bag', help='the bag folder (with metadata.yaml)')

@@ -17,7 +17,6 @@ Standalone: ``ros2 run softgrip_ros recorder --ros-args -p output:=DIR`` records
 from __future__ import annotations
 
 import importlib
-import os
 import threading
 import time
 from typing import Any
@@ -31,9 +30,9 @@ from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
 EXCLUDED = ('/parameter_events',)
 DISCOVERY_PERIOD = 0.5   # s
 POLL_PERIOD = 0.01       # s
-RECORDER_NICE = 10
-#: Deep enough for a 1 kHz topic through a 100 ms stall of this thread.
-DEPTH = 500
+#: Deep enough for a 1 kHz topic through a 2 s stall of this thread (a loaded machine, a
+#: segment closing): a recorder must not drop what it is slow to take.
+DEPTH = 2000
 
 
 def message_class(type_name: str) -> Any:
@@ -106,12 +105,9 @@ class TopicRecorder:
         return added
 
     def _run(self) -> None:
-        # Recording may lag by milliseconds; the drivers and controllers beside it on this
-        # machine may not. Lower this thread's priority (Linux schedules threads one by one).
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), RECORDER_NICE)
-        except (OSError, AttributeError):
-            pass
+        # Not niced: a low-priority thread that needs the interpreter lock loses every race
+        # for it against busy threads of this process, and was seen to record nothing for
+        # 15 s, its subscriptions' queues overflowing meanwhile.
         next_discovery = time.monotonic() + DISCOVERY_PERIOD
         while not self._stop.is_set() and self._context.ok():
             try:

@@ -44,6 +44,7 @@ from rclpy.qos import (
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
+import yaml
 
 from softgrip_ros import __version__
 from softgrip_ros.errors import SoftgripError
@@ -77,6 +78,10 @@ FRESH = 0.5          # s: an older grasp-force sample is not "the grasp force no
 ENABLE_TIMEOUT = 30.0
 SETTLE = 0.5         # s an enabled controller must stay unfaulted
 SUITE_READY_TIMEOUT = 90.0
+START_SETTLE = 2.0   # s after a fake suite is ready, before the first enable
+#: Attempts per configuration: on the fake rig at a 2-core machine's margin a controller now
+#: and then trips on a late sample (docs/TRIALS.md); on the real rig a trip wants a person.
+ATTEMPTS = {'fake': 5, 'rig': 2}
 
 
 def git_revision() -> str:
@@ -101,8 +106,10 @@ class RosRig:
 
     def __init__(self, context: Any, recorder: TopicRecorder, *, fake: bool, out: Path,
                  run_dir: Path | None, ask: Callable[[str], None],
-                 fake_parameters: dict[str, dict[str, str]] | None = None) -> None:
+                 fake_parameters: dict[str, dict[str, str]] | None = None,
+                 fake_stiffness_scale: float = 1.0) -> None:
         self.context = context
+        self.fake_stiffness_scale = fake_stiffness_scale
         self.recorder = recorder
         self.fake = fake
         self.out = out
@@ -111,6 +118,7 @@ class RosRig:
         self.fake_parameters = fake_parameters or {}
         self.suite: FakeSuite | None = None
         self._configured: tuple[str, str] | None = None
+        self._fresh_start = False
         self.node = rclpy.create_node('softgrip_trial', context=context,
                                       use_global_arguments=False)
         n = self.node
@@ -202,13 +210,22 @@ class RosRig:
         rigs.mkdir(parents=True, exist_ok=True)
         rig_file = rigs / f'{configuration.name}.yaml'
         rig_file.write_text(rig_text)
+        simulated = rig_file
+        if self.fake_stiffness_scale != 1.0:
+            # The fake rig's fingertips differ from what the model is told, on purpose.
+            raw = safe_load_yaml(rig_text)
+            for tip in raw['fingertips']:
+                tip['youngs_modulus'] = float(tip['youngs_modulus']) * self.fake_stiffness_scale
+            simulated = rigs / f'{configuration.name}.simulated.yaml'
+            simulated.write_text(yaml.safe_dump(raw, sort_keys=False))
         assert self.run_dir is not None
         run = self.run_dir / configuration.name
         nodes = (*FakeSuite.__dataclass_fields__['nodes'].default, 'stiffness_estimator')
-        self.suite = FakeSuite(run, self.out / 'logs' / configuration.name, rig_file=rig_file,
-                               nodes=nodes, parameters=self.fake_parameters,
-                               new_session=True)
+        self.suite = FakeSuite(run, self.out / 'logs' / configuration.name, rig_file=simulated,
+                               model_rig_file=rig_file, nodes=nodes,
+                               parameters=self.fake_parameters, new_session=True)
         self.suite.start()
+        self._fresh_start = True
         with self._lock:
             self._grasp = None
 
@@ -258,10 +275,15 @@ class RosRig:
             counts = self.recorder.counts()
             estimator = self.node.count_publishers('/stiffness_estimator/displacement') > 0
             if (all(counts.get(t, 0) > 0 for t in needed) and self.grasp_force() is not None
-                    and estimator):
+                    and estimator and (not self.fake or self._imu_calibrated())):
                 before = counts.get('/imu/data', 0)
                 time.sleep(0.3)
                 if self.recorder.counts().get('/imu/data', 0) > before:
+                    if self.fake and self._fresh_start:
+                        # Eight processes just started on this machine: let their start-up
+                        # load pass before a force loop depends on timely samples.
+                        self._fresh_start = False
+                        time.sleep(START_SETTLE)
                     return
             if self.suite is not None and self.suite.dead():
                 dead = self.suite.dead()[0]
@@ -272,6 +294,15 @@ class RosRig:
                 raise TrialError(f'the suite is not ready after {SUITE_READY_TIMEOUT:.0f} s: '
                                  f'nothing yet on {", ".join(missing) or "the grasp force"}')
             time.sleep(0.1)
+
+    def _imu_calibrated(self) -> bool:
+        # The fake suite's IMU driver calibrates its gyro on start (the cube must be still).
+        text = self.calibrations.get('/imu/calibration')
+        try:
+            data = safe_load_yaml(text) if text else None
+            return int(data['softgrip_imu_calibration']['samples']) > 0
+        except (TypeError, KeyError, ValueError):
+            return False
 
     def enable(self, controller: str) -> None:
         """Enable a controller, trying again until it holds for SETTLE s unfaulted."""
@@ -383,7 +414,8 @@ def _ask_operator(prompt: str) -> None:
 def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str | None,
               assume_fitted: bool = False, segment_seconds: float = 2.0,
               fake_parameters: dict[str, dict[str, str]] | None = None,
-              progress: Callable[[Progress], None] | None = None) -> Path:
+              progress: Callable[[Progress], None] | None = None,
+              fake_stiffness_scale: float = 1.0) -> Path:
     """Run a trial and record it; return the output folder (the report is made by the caller).
 
     Every way out leaves the rig safe and the bag closed; KeyboardInterrupt (Ctrl-C, SIGINT,
@@ -405,6 +437,7 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
         'rig_file': str(rig_file or config_file('rig.yaml')),
         'rigs': rig_texts,
         'mode': 'fake' if fake else 'rig',
+        'fake_stiffness_scale': str(fake_stiffness_scale) if fake else 'n/a',
         'pose_topic': '/fake_rig/truth/pose',
         'package_version': __version__,
         'git_revision': git_revision(),
@@ -423,9 +456,10 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
     try:
         recorder.start()
         rig = RosRig(context, recorder, fake=fake, out=out, run_dir=run_dir, ask=ask,
-                     fake_parameters=fake_parameters)
+                     fake_parameters=fake_parameters, fake_stiffness_scale=fake_stiffness_scale)
         rig.publish_metadata(metadata)
-        runner = TrialRunner(protocol, rig, rig_texts, progress=progress)
+        runner = TrialRunner(protocol, rig, rig_texts, progress=progress,
+                             attempts=ATTEMPTS['fake' if fake else 'rig'])
         try:
             runner.run()
         finally:

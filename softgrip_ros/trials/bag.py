@@ -40,6 +40,10 @@ from softgrip_ros.errors import SoftgripError
 
 BAG_VERSION = 9          # rosbag2's metadata version in Jazzy
 METADATA = 'metadata.yaml'
+QOS_OVERRIDES = 'qos_overrides.yaml'
+# libyaml's C loader and dumper where PyYAML has them (metadata.yaml is rewritten per segment).
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 _NEVER = QosTime(0x7FFFFFFF, 0xFFFFFFFF)   # rmw's "infinite" duration, as rosbag2 writes it
 _DEFAULT = QosTime(0, 0)
 
@@ -123,8 +127,11 @@ class BagWriter:
         self.custom_data[key] = value
 
     def _connect(self, writer: Writer, topic: Topic) -> Connection:
-        return writer.add_connection(topic.name, topic.msgtype, typestore=self._store,
-                                     offered_qos_profiles=list(topic.qos))
+        # No offered QoS in the bag: rosbags writes each channel's QoS through a YAML library
+        # slow enough (0.1 s a segment) to stall recording at every segment, and it must be
+        # the same in every file and metadata.yaml. The latched topics are listed instead in
+        # qos_overrides.yaml, the file `ros2 bag play --qos-profile-overrides-path` takes.
+        return writer.add_connection(topic.name, topic.msgtype, typestore=self._store)
 
     def _open_segment(self) -> None:
         folder = self.path / f'.segment-{self._segment}'
@@ -160,7 +167,7 @@ class BagWriter:
         folder = writer.path
         name = f'{self.path.name}_{self._segment}.mcap'
         with open(folder / METADATA) as file:
-            info = yaml.safe_load(file)['rosbag2_bagfile_information']
+            info = yaml.load(file, Loader=_LOADER)['rosbag2_bagfile_information']
         (folder / info['relative_file_paths'][0]).replace(self.path / name)
         shutil.rmtree(folder)
         entry = info['files'][0]
@@ -201,10 +208,21 @@ class BagWriter:
         }
         temporary = self.path / f'.{METADATA}.tmp'
         with open(temporary, 'w') as file:
-            yaml.safe_dump({'rosbag2_bagfile_information': info}, file, sort_keys=False)
+            yaml.dump({'rosbag2_bagfile_information': info}, file, Dumper=_DUMPER,
+                      sort_keys=False)
             file.flush()
             os.fsync(file.fileno())
         temporary.replace(self.path / METADATA)
+        self._write_qos_overrides()
+
+    def _write_qos_overrides(self) -> None:
+        latched = {t.name: {'reliability': 'reliable', 'durability': 'transient_local',
+                            'history': 'keep_last', 'depth': 1}
+                   for t in self._topics
+                   if any(q.durability == QosDurability.TRANSIENT_LOCAL for q in t.qos)}
+        if latched:
+            with open(self.path / QOS_OVERRIDES, 'w') as file:
+                yaml.dump(latched, file, Dumper=_DUMPER, sort_keys=True)
 
     def close(self) -> None:
         """Close the open segment and write the final metadata.yaml; safe to call twice."""

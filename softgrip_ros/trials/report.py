@@ -134,8 +134,9 @@ def load_trial(bag: str | Path) -> TrialData:
     series = {}
     for name, entries in rows.items():
         entries.sort(key=lambda e: e[0])
-        series[name] = (np.array([e[0] for e in entries]),
-                        np.array([e[1] for e in entries]).reshape(len(entries), -1))
+        values = (np.array([e[1] for e in entries], dtype=float) if entries
+                  else np.zeros((0, 7 if name == 'pose' else 3)))
+        series[name] = (np.array([e[0] for e in entries]), values)
     events.sort(key=lambda e: e.get('time', 0.0))
     return TrialData(metadata, events, series, counts)
 
@@ -162,7 +163,8 @@ def _window(series: tuple[np.ndarray, np.ndarray], start: float,
     return values[(times >= start) & (times <= end)]
 
 
-def _rig(data: TrialData, configuration: str) -> RigDescription:
+def configuration_rig(data: TrialData, configuration: str) -> RigDescription:
+    """Return the rig file a trial recorded for one of its configurations."""
     texts = data.metadata.get('rigs') or {}
     if configuration not in texts:
         raise SoftgripError(f'the bag has no rig file for configuration {configuration}')
@@ -183,7 +185,7 @@ def steady_values(data: TrialData) -> list[StepValues]:
     for configuration, attempt in _completed_attempts(data.events).items():
         mine = [e for e in data.events if e.get('configuration') == configuration
                 and int(e.get('attempt', 1)) == attempt]
-        direction = _rig(data, configuration).external_force.direction
+        direction = configuration_rig(data, configuration).external_force.direction
         capture = next((e for e in mine if e['kind'] == 'capture_reference'), None)
         if capture is None:
             raise SoftgripError(f'configuration {configuration}: no capture_reference event')

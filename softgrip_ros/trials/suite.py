@@ -52,6 +52,9 @@ class FakeSuite:
     run_dir: Path
     log_dir: Path
     rig_file: Path | None = None
+    #: The rig the estimator models, when it is not the one the fake rig simulates (a study of
+    #: a model that is off, or a calibration test); None: the same file.
+    model_rig_file: Path | None = None
     rig_name: str = 'fake_rig'
     nodes: tuple[str, ...] = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
                               'grasp_force_controller', 'push_force_controller')
@@ -82,8 +85,9 @@ class FakeSuite:
             'push_force_controller': ('force_controller', 'force_controllers.yaml',
                                       [f'motor_port:={run / "motor_push"}'],
                                       ['__node:=push_force_controller']),
-            'stiffness_estimator': ('stiffness_estimator', 'stiffness_estimator.yaml', rig,
-                                    list(ESTIMATOR_REMAPS)),
+            'stiffness_estimator': ('stiffness_estimator', 'stiffness_estimator.yaml',
+                                    [f'rig_file:={self.model_rig_file}'] if self.model_rig_file
+                                    else rig, list(ESTIMATOR_REMAPS)),
         }
         if node not in table:
             raise SoftgripError(f'no node {node!r} in the suite (one of {", ".join(table)})')

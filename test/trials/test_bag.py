@@ -50,7 +50,12 @@ def test_segments_close_on_time_and_the_bag_reads_back_in_order(tmp_path):
     writer.close()
     writer.close()  # twice is harmless
     files = sorted(p.name for p in (tmp_path / 'bag').iterdir())
-    assert files == ['bag_0.mcap', 'bag_1.mcap', 'bag_2.mcap', 'metadata.yaml']
+    assert files == ['bag_0.mcap', 'bag_1.mcap', 'bag_2.mcap', 'metadata.yaml',
+                     'qos_overrides.yaml']
+    # The latched topic is listed for `ros2 bag play --qos-profile-overrides-path`.
+    overrides = yaml.safe_load((tmp_path / 'bag/qos_overrides.yaml').read_text())
+    assert overrides == {'/b': {'reliability': 'reliable', 'durability': 'transient_local',
+                                'history': 'keep_last', 'depth': 1}}
     info = yaml.safe_load((tmp_path / 'bag/metadata.yaml').read_text())
     info = info['rosbag2_bagfile_information']
     assert info['storage_identifier'] == 'mcap' and info['version'] == 9
