@@ -206,11 +206,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_trial_run(args: argparse.Namespace) -> int:
     """Run a protocol, record it, and write its report."""
     from softgrip_ros.nodes.trial_runner import ProgressBar, run_trial
-    from softgrip_ros.trials.bag import bag_counts
+    from softgrip_ros.trials.bag import bag_counts, bag_seconds
     from softgrip_ros.trials.report import summary_table, write_report
 
     if args.out is not None and not args.out.strip():
         raise SoftgripError('--out needs a folder, got an empty one')
+    pose_topic = getattr(args, 'pose_topic', '/fake_rig/truth/pose')
+    if not pose_topic.startswith('/') or pose_topic.strip() != pose_topic:
+        raise SoftgripError(f'--pose-topic must be an absolute topic name, got {pose_topic!r}')
     bar = ProgressBar()
     started = time.monotonic()
     try:
@@ -220,7 +223,8 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
         out = run_trial(args.protocol, fake=args.fake, rig_file=args.config,
                         out=Path(args.out) if args.out else None,
                         assume_fitted=args.assume_fitted, segment_seconds=args.segment_seconds,
-                        progress=bar, fake_stiffness_scale=scale)
+                        progress=bar, fake_stiffness_scale=scale,
+                        pose_topic=getattr(args, 'pose_topic', '/fake_rig/truth/pose'))
     except KeyboardInterrupt:
         bar.done()
         print(f'{PROG}: interrupted: setpoints zero, controllers disabled, bag closed',
@@ -230,8 +234,10 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
         bar.done()
     print(f'trial recorded in {time.monotonic() - started:.0f} s; bag {out / "bag"}')
     counts = bag_counts(out / 'bag')
-    print(format_table(('topic', 'type', 'messages'),
-                       [(topic, kind, count) for topic, (kind, count) in sorted(counts.items())]))
+    seconds = bag_seconds(out / 'bag')
+    print(format_table(('topic', 'type', 'messages', 'per s'),
+                       [(topic, kind, count, f'{count / seconds:.1f}' if seconds else '-')
+                        for topic, (kind, count) in sorted(counts.items())]))
     summary = write_report(out / 'bag', out)
     print('\n' + summary_table(summary))
     print(f'\nreport: {out / "report.md"}')
@@ -453,6 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument('--segment-seconds', type=positive_float, default=2.0,
                      help='close a bag file this often; a killed run loses at most this much '
                           '(default 2 s)')
+    run.add_argument('--pose-topic', default='/fake_rig/truth/pose',
+                     help='the measured pose (PoseStamped): a camera or motion capture on the '
+                          "real rig (default: the fake rig's ground truth)")
     run.add_argument('--fake-stiffness-scale', type=positive_float, default=1.0,
                      help="with --fake: the simulated fingertips' modulus times this, the "
                           "model's left alone (a calibration study; default 1)")

@@ -77,6 +77,11 @@ def test_grasp_table_and_demo_print_units(capsys):
 
 
 @pytest.mark.parametrize('argv, code, fragment', [
+    (['trial', 'run', '4.1', '--pose-topic', 'pose'], 1, 'must be an absolute topic name'),
+    (['trial', 'run', 'no_such_protocol'], 1, "no protocol 'no_such_protocol'"),
+    (['trial', 'run', '4.1', '--fake-stiffness-scale', '2'], 1, 'needs --fake'),
+    (['report', '/nonexistent/bag'], 1, 'is not a rosbag2 bag'),
+    (['calibrate', '/nonexistent/bag'], 1, 'is not a rosbag2 bag'),
     (['model', 'psi', '--m', '2', '--n', '1', '--area', '1e-4'], 2, '--m: must be >= 3'),
     (['model', 'psi', '--m', '3', '--n', '0', '--area', '1e-4'], 2, '--n: must be >= 1'),
     (['model', 'psi', '--m', '3', '--n', '1', '--area', '0'], 2, '--area: must be > 0'),

@@ -369,9 +369,9 @@ class RosRig:
 class ProgressBar:
     """One status line: step i/n, configuration, step, and a bar for the time held."""
 
-    def __init__(self, stream: TextIO = sys.stderr) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = self.stream.isatty()
         self._last = ''
 
     def __call__(self, p: Progress) -> None:
@@ -415,7 +415,8 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
               assume_fitted: bool = False, segment_seconds: float = 2.0,
               fake_parameters: dict[str, dict[str, str]] | None = None,
               progress: Callable[[Progress], None] | None = None,
-              fake_stiffness_scale: float = 1.0) -> Path:
+              fake_stiffness_scale: float = 1.0,
+              pose_topic: str = '/fake_rig/truth/pose') -> Path:
     """Run a trial and record it; return the output folder (the report is made by the caller).
 
     Every way out leaves the rig safe and the bag closed; KeyboardInterrupt (Ctrl-C, SIGINT,
@@ -438,7 +439,7 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
         'rigs': rig_texts,
         'mode': 'fake' if fake else 'rig',
         'fake_stiffness_scale': str(fake_stiffness_scale) if fake else 'n/a',
-        'pose_topic': '/fake_rig/truth/pose',
+        'pose_topic': pose_topic,
         'package_version': __version__,
         'git_revision': git_revision(),
         'started': datetime.datetime.now(datetime.timezone.utc).isoformat(),

@@ -264,3 +264,12 @@ def bag_counts(path: str | Path) -> dict[str, tuple[str, int]]:
         return counts
     finally:
         reader.close()
+
+
+def bag_seconds(path: str | Path) -> float:
+    """Return a bag's duration (s) from its metadata, first message to last."""
+    reader = read_bag(path)
+    try:
+        return reader.duration * 1e-9
+    finally:
+        reader.close()

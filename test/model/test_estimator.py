@@ -19,7 +19,7 @@ from softgrip_ros.model.estimator import (
     relative_rotvec,
     rig_with_overrides,
 )
-from softgrip_ros.model.rig import load_rig, parse_rig
+from softgrip_ros.model.rig import load_rig
 from softgrip_ros.resources import config_file
 
 MS = 1_000_000
@@ -114,10 +114,9 @@ def test_the_paper_model_inverse_is_exact_in_one_sample(rig):
 
 def paper_model(rig):
     """Return the rig under the paper's model: no held fingertip, equal contact loads."""
-    raw = dict(rig.raw)
-    raw['contact_model'] = {**raw['contact_model'], 'force_controlled': None,
-                            'load_sharing': 'equal'}
-    return parse_rig(raw, 'paper model')
+    from softgrip_ros.trials.paper import paper_variant
+
+    return paper_variant(rig)
 
 
 def test_the_residual_is_measured_less_predicted_and_unexplained_turn_is_kept(rig):

@@ -257,3 +257,20 @@ def test_sigkill_mid_trial_leaves_a_readable_bag(running_suite, protocol, tmp_pa
     times, _ = data.series['pose']
     assert killed_at - times[-1] < 0.5 + 1.5
     assert not suite.dead()
+
+
+def test_on_the_real_rig_the_runner_asks_for_the_fingertip_and_refuses_without_a_terminal(
+        protocol, tmp_path):
+    out = tmp_path / 'asked'
+    run = subprocess.run([sys.executable, '-m', 'softgrip_ros.cli', 'trial', 'run',
+                          str(protocol), '--out', str(out)], stdin=subprocess.DEVNULL,
+                         capture_output=True, text=True, timeout=120, env=dict(os.environ))
+    assert run.returncode == 1
+    assert 'fit the 20 mm fingertips of E = 1 MPa (configuration d20_e1_g30)' in run.stderr
+    errors = [line for line in run.stderr.splitlines() if line.startswith('softgrip: error')]
+    assert errors == ['softgrip: error: the operator must fit the fingertips, but stdin is not '
+                      'a terminal (fit them and pass --assume-fitted)']
+    # Nothing half-done: the bag is closed and says why the trial stopped.
+    data = load_trial(out / 'bag')
+    assert data.events[-1]['kind'] == 'trial_failed'
+    assert 'stdin is not a terminal' in data.events[-1]['reason']
