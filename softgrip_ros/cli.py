@@ -225,10 +225,15 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
                         assume_fitted=args.assume_fitted, segment_seconds=args.segment_seconds,
                         progress=bar, fake_stiffness_scale=scale,
                         pose_topic=getattr(args, 'pose_topic', '/fake_rig/truth/pose'))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         bar.done()
-        print(f'{PROG}: interrupted: setpoints zero, controllers disabled, bag closed',
-              file=sys.stderr)
+        unsafe = getattr(exc, 'unsafe', [])
+        if unsafe:
+            print(f'{PROG}: interrupted: bag closed, but the rig may not be safe: '
+                  + '; '.join(unsafe), file=sys.stderr)
+        else:
+            print(f'{PROG}: interrupted: setpoints zero, controllers disabled, bag closed',
+                  file=sys.stderr)
         return 130
     finally:
         bar.done()

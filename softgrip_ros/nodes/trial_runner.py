@@ -107,8 +107,11 @@ class RosRig:
     def __init__(self, context: Any, recorder: TopicRecorder, *, fake: bool, out: Path,
                  run_dir: Path | None, ask: Callable[[str], None],
                  fake_parameters: dict[str, dict[str, str]] | None = None,
-                 fake_stiffness_scale: float = 1.0) -> None:
+                 fake_stiffness_scale: float = 1.0,
+                 pose_topic: str = '/fake_rig/truth/pose') -> None:
         self.context = context
+        self.pose_topic = pose_topic
+        self.unsafe: list[str] = []
         self.fake_stiffness_scale = fake_stiffness_scale
         self.recorder = recorder
         self.fake = fake
@@ -143,16 +146,16 @@ class RosRig:
             n.create_subscription(String, f'/{controller}/fault',
                                   lambda m, k=key: self._on_fault(k, m.data), LATCHED)
         for topic in CALIBRATION_TOPICS:
-            n.create_subscription(String, topic,
-                                  lambda m, t=topic: self.calibrations.__setitem__(t, m.data),
+            n.create_subscription(String, topic, lambda m, t=topic: self._on_calibration(t, m),
                                   LATCHED)
         self._executor = SingleThreadedExecutor(context=context)
         self._executor.add_node(n)
+        self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='trial-runner', daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        while self.context.ok():
+        while self.context.ok() and not self._stopping.is_set():
             try:
                 self._executor.spin_once(timeout_sec=0.1)
             except Exception:  # noqa: BLE001 - shutdown races only; the runner goes on
@@ -162,6 +165,10 @@ class RosRig:
     def _on_grasp(self, message: WrenchStamped) -> None:
         with self._lock:
             self._grasp = (message.wrench.force.x, time.monotonic())
+
+    def _on_calibration(self, topic: str, message: String) -> None:
+        with self._lock:
+            self.calibrations[topic] = message.data
 
     def _on_fault(self, key: str, fault: str) -> None:
         with self._lock:
@@ -270,7 +277,8 @@ class RosRig:
     def _wait_ready(self) -> None:
         """Wait until forces, the IMU and the estimator are all flowing."""
         deadline = time.monotonic() + SUITE_READY_TIMEOUT
-        needed = ('/imu/data', '/grasp_load_cell/force', '/push_load_cell/force')
+        needed = ('/imu/data', '/grasp_load_cell/force', '/push_load_cell/force',
+                  self.pose_topic)
         while True:
             counts = self.recorder.counts()
             estimator = self.node.count_publishers('/stiffness_estimator/displacement') > 0
@@ -325,17 +333,38 @@ class RosRig:
         self._setpoints[controller].publish(Float64(data=float(newtons)))
 
     def make_safe(self) -> None:
-        """Zero both setpoints, disable both controllers; never raises."""
+        """Zero both setpoints, disable both controllers; never raises.
+
+        What could not be done is in :attr:`unsafe`, on stderr and in the bag.
+        """
+        failures = []
         for key in CONTROLLERS:
             try:
                 self.set_force(key, 0.0)
-            except Exception:  # noqa: BLE001 - safety first: try the other one too
-                pass
+            except Exception as exc:  # noqa: BLE001 - safety first: try the other one too
+                failures.append(f'{CONTROLLERS[key]}: setpoint zero not sent ({exc})')
         for key in CONTROLLERS:
             try:
-                self._call(self._enable[key], SetBool.Request(data=False), 2.0)
-            except Exception:  # noqa: BLE001
+                answer = self._call(self._enable[key], SetBool.Request(data=False), 2.0)
+            except Exception as exc:  # noqa: BLE001
+                answer, reason = None, str(exc)
+            else:
+                reason = 'no answer from ~/enable' if answer is None else answer.message
+            if answer is None or not answer.success:
+                failures.append(f'{CONTROLLERS[key]}: not disabled ({reason})')
+        self.unsafe = failures
+        for failure in failures:
+            print(f'softgrip trial: warning: {failure}', file=sys.stderr)
+        if failures:
+            try:
+                self.event({'kind': 'make_safe_failed', 'failures': failures})
+            except Exception:  # noqa: BLE001 - the warning above stands
                 pass
+
+    def calibrations_copy(self) -> dict[str, str]:
+        """Return the latched calibrations seen so far (a copy, under the lock)."""
+        with self._lock:
+            return dict(self.calibrations)
 
     def grasp_force(self) -> float | None:
         """Return the latest grasp force if fresh."""
@@ -359,6 +388,7 @@ class RosRig:
 
     def close(self) -> None:
         """Stop spinning, destroy the node and stop the fake suite."""
+        self._stopping.set()
         self._executor.shutdown(timeout_sec=1.0)
         self._thread.join(timeout=5.0)
         self.node.destroy_node()
@@ -400,6 +430,9 @@ class ProgressBar:
 
 
 def _raise_interrupt(signum: int, _frame: Any) -> None:
+    # One shot: the safe stop that follows must run to its end.
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
@@ -411,6 +444,26 @@ def _ask_operator(prompt: str) -> None:
     sys.stdin.readline()
 
 
+class TrialInterrupted(KeyboardInterrupt):
+    """Ctrl-C, SIGINT or SIGTERM ended the trial; ``unsafe`` lists what could not be made safe."""
+
+    def __init__(self, unsafe: list[str]) -> None:
+        super().__init__('interrupted')
+        self.unsafe = unsafe
+
+
+def _steps(*actions: Callable[[], Any]) -> None:
+    """Run every action even if one fails; then raise the first failure."""
+    first: BaseException | None = None
+    for action in actions:
+        try:
+            action()
+        except Exception as exc:  # noqa: BLE001 - every later step must still run
+            first = first or exc
+    if first is not None:
+        raise first
+
+
 def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str | None,
               assume_fitted: bool = False, segment_seconds: float = 2.0,
               fake_parameters: dict[str, dict[str, str]] | None = None,
@@ -419,22 +472,26 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
               pose_topic: str = '/fake_rig/truth/pose') -> Path:
     """Run a trial and record it; return the output folder (the report is made by the caller).
 
-    Every way out leaves the rig safe and the bag closed; KeyboardInterrupt (Ctrl-C, SIGINT,
-    SIGTERM) is re-raised after that.
+    Every way out leaves the rig safe and the bag closed; Ctrl-C, SIGINT and SIGTERM end in
+    :class:`TrialInterrupted` after that.
     """
     protocol_path = find_protocol(protocol_name)
     protocol = load_protocol(protocol_path)
     base = load_rig(rig_file or str(config_file('rig.yaml')))
     rig_texts = {c.name: rig_yaml(rig_for(c, base)) for c in protocol.configurations}
     out = out if out is not None else default_output(protocol)
-    if out.exists() and any(out.iterdir()):
-        raise SoftgripError(f'{out} exists and is not empty: choose another --out')
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copy(protocol_path, out / 'protocol.yaml')
+    try:
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise SoftgripError(f'{out} exists and is not an empty folder: choose another --out')
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copy(protocol_path, out / 'protocol.yaml')
+        protocol_text = Path(protocol_path).read_text()
+    except OSError as exc:
+        raise SoftgripError(f'cannot use {out} for the trial: {exc.strerror}') from None
     metadata = {
         'protocol': protocol.name,
         'protocol_file': str(protocol_path),
-        'protocol_yaml': Path(protocol_path).read_text(),
+        'protocol_yaml': protocol_text,
         'rig_file': str(rig_file or config_file('rig.yaml')),
         'rigs': rig_texts,
         'mode': 'fake' if fake else 'rig',
@@ -447,40 +504,51 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
     writer = BagWriter(out / 'bag', segment_seconds=segment_seconds,
                        custom_data={f'softgrip.{k}': v if isinstance(v, str) else json.dumps(v)
                                     for k, v in metadata.items()})
-    previous = {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.getsignal(s) for s in signals}
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    recorder = TopicRecorder(context, writer)
-    rig = None
+    rig: RosRig | None = None
+    recorder: TopicRecorder | None = None
     run_dir = Path(tempfile.mkdtemp(prefix='softgrip-trial-')) if fake else None
     ask = (lambda _prompt: None) if assume_fitted else _ask_operator
+    interrupted = False
     try:
+        for s in signals:
+            signal.signal(s, _raise_interrupt)
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        recorder = TopicRecorder(context, writer)
         recorder.start()
         rig = RosRig(context, recorder, fake=fake, out=out, run_dir=run_dir, ask=ask,
-                     fake_parameters=fake_parameters, fake_stiffness_scale=fake_stiffness_scale)
+                     fake_parameters=fake_parameters, fake_stiffness_scale=fake_stiffness_scale,
+                     pose_topic=pose_topic)
         rig.publish_metadata(metadata)
         runner = TrialRunner(protocol, rig, rig_texts, progress=progress,
                              attempts=ATTEMPTS['fake' if fake else 'rig'])
-        try:
-            runner.run()
-        finally:
-            if rig.calibrations:
-                writer.set_custom_data('softgrip.calibrations', json.dumps(rig.calibrations))
-            time.sleep(0.3)  # the last events and samples reach the recorder
+        runner.run()
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
-        for s in previous:  # cleanup is bounded by timeouts; a second Ctrl-C must not cut it
+        # The first signal ends the trial; later ones must not cut its safe stop short.
+        for s in signals:
             signal.signal(s, signal.SIG_IGN)
-        # The order is the safety promise: the rig is safe (run() did that), then the bag is
-        # closed, and only then do the fake nodes go.
-        recorder.stop()
-        writer.close()
+        # The order is the safety promise: the rig safe (again: idempotent, and a signal may
+        # have cut run()'s own), then the bag closed, and only then do the fake nodes go.
         if rig is not None:
-            rig.close()
-        rclpy.try_shutdown(context=context)
-        if run_dir is not None:
-            shutil.rmtree(run_dir, ignore_errors=True)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+            rig.make_safe()
+            calibrations = rig.calibrations_copy()
+            if calibrations:
+                writer.set_custom_data('softgrip.calibrations', json.dumps(calibrations))
+            time.sleep(0.3)  # the last events and samples reach the recorder
+        try:
+            _steps(*([recorder.stop] if recorder is not None else []), writer.close,
+                   *([rig.close] if rig is not None else []),
+                   lambda: rclpy.try_shutdown(context=context),
+                   lambda: run_dir is not None and shutil.rmtree(run_dir, ignore_errors=True))
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+    if interrupted:
+        raise TrialInterrupted(rig.unsafe if rig is not None else [])
     return out
 
 

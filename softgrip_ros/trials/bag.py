@@ -96,7 +96,8 @@ class BagWriter:
         self._topics: list[Topic] = []
         self._writer: Writer | None = None
         self._connections: list[Connection] = []
-        self._segment = 0
+        self._segment = 0      # closed segments, and the next file's number
+        self._next = 0         # the next hidden segment folder's number
         self._opened_at = 0.0
         self._files: list[dict[str, Any]] = []
         self._counts: dict[str, int] = {}
@@ -116,10 +117,11 @@ class BagWriter:
         """Add a topic; return the index :meth:`write` takes."""
         if not self.known_type(topic.msgtype):
             raise SoftgripError(f'cannot record {topic.name}: no definition of {topic.msgtype}')
-        self._topics.append(topic)
-        self._counts.setdefault(topic.name, 0)
+        # Connected first: a topic rosbags refuses must not shift the indices of later ones.
         if self._writer is not None:
             self._connections.append(self._connect(self._writer, topic))
+        self._topics.append(topic)
+        self._counts.setdefault(topic.name, 0)
         return len(self._topics) - 1
 
     def set_custom_data(self, key: str, value: str) -> None:
@@ -134,9 +136,9 @@ class BagWriter:
         return writer.add_connection(topic.name, topic.msgtype, typestore=self._store)
 
     def _open_segment(self) -> None:
-        folder = self.path / f'.segment-{self._segment}'
-        if folder.exists():
-            shutil.rmtree(folder)  # a leftover of a recorder killed on this very name
+        # Numbers are never reused: a segment whose closing failed keeps its folder and data.
+        folder = self.path / f'.segment-{self._next}'
+        self._next += 1
         writer = Writer(folder, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
         writer.open()
         self._writer = writer
@@ -166,7 +168,7 @@ class BagWriter:
         writer.close()
         folder = writer.path
         name = f'{self.path.name}_{self._segment}.mcap'
-        with open(folder / METADATA) as file:
+        with open(Path(folder) / METADATA) as file:
             info = yaml.load(file, Loader=_LOADER)['rosbag2_bagfile_information']
         (folder / info['relative_file_paths'][0]).replace(self.path / name)
         shutil.rmtree(folder)

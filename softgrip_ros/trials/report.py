@@ -118,6 +118,10 @@ def load_trial(bag: str | Path) -> TrialData:
         counts: dict[str, int] = {}
         connections = [c for c in reader.connections
                        if c.topic in by_topic or c.topic == EVENT_TOPIC]
+        for c in connections:
+            if c.topic == pose_topic and c.msgtype != 'geometry_msgs/msg/PoseStamped':
+                raise SoftgripError(f'the pose topic {pose_topic} is {c.msgtype}: the report '
+                                    'needs geometry_msgs/msg/PoseStamped')
         for c in reader.connections:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
         for connection, stamp, raw in reader.messages(connections=connections):
@@ -208,7 +212,10 @@ def steady_values(data: TrialData) -> list[StepValues]:
                                     f'nothing on {", ".join(missing)} in the hold\'s window')
             pose = window['pose']
             turn = (r_ref.inv() * Rotation.from_quat(pose[:, 3:])).as_rotvec().mean(axis=0)
-            measured = [*(pose[:, :3].mean(axis=0) - p_ref), *turn]
+            # Both in the cube's reference frame, as the model's screw is: a camera's pose
+            # topic has its own axes.
+            shift = r_ref.inv().apply(pose[:, :3].mean(axis=0) - p_ref)
+            measured = [*shift, *turn]
             steps.append(StepValues(
                 configuration, float(e['value']), float(window['push'][:, 0].mean()),
                 float(window['grasp'][:, 0].mean()), [float(v) for v in measured],
@@ -236,14 +243,16 @@ def errors(steps: list[StepValues]) -> dict[str, Any]:
     per_component: dict[str, Any] = {}
     group_error: dict[str, float] = {}
     for group, indices in (('position', range(0, 3)), ('angle', range(3, 6))):
-        largest = max(abs(p_slopes[i]) for i in indices)
+        largest = max((abs(p_slopes[i]) for i in indices if math.isfinite(p_slopes[i])),
+                      default=0.0)
         worst = math.nan
         for i in indices:
-            eligible = largest > 0.0 and abs(p_slopes[i]) >= ELIGIBLE * largest
+            eligible = (largest > 0.0 and math.isfinite(m_slopes[i])
+                        and abs(p_slopes[i]) >= ELIGIBLE * largest)
             error = (abs(m_slopes[i] - p_slopes[i]) / abs(p_slopes[i]) * 100.0
                      if eligible else None)
-            per_component[COMPONENTS[i]] = {'measured_slope': m_slopes[i],
-                                            'predicted_slope': p_slopes[i],
+            per_component[COMPONENTS[i]] = {'measured_slope': _finite(m_slopes[i]),
+                                            'predicted_slope': _finite(p_slopes[i]),
                                             'eligible': bool(eligible), 'error_pct': error}
             if error is not None:
                 worst = error if math.isnan(worst) else max(worst, error)
@@ -323,6 +332,10 @@ def summary_table(summary: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def _scaled(value: float | None, scale: float) -> str:
+    return '-' if value is None else f'{value * scale:.5g}'
+
+
 def _markdown(summary: dict[str, Any], plots: list[str]) -> str:
     out = [f'# Trial report: {summary["protocol"]}', '',
            f'Mode: {summary.get("mode")}; measured pose from `{summary.get("pose_topic")}`; '
@@ -340,8 +353,8 @@ def _markdown(summary: dict[str, Any], plots: list[str]) -> str:
                 '|---|---|---|---|---|']
         for comp, v in c['components'].items():
             unit, scale = UNITS[comp]
-            out.append(f'| {comp} | {v["measured_slope"] * scale:.5g} {unit}/N | '
-                       f'{v["predicted_slope"] * scale:.5g} {unit}/N | '
+            out.append(f'| {comp} | {_scaled(v["measured_slope"], scale)} {unit}/N | '
+                       f'{_scaled(v["predicted_slope"], scale)} {unit}/N | '
                        f'{"-" if v["error_pct"] is None else format(v["error_pct"], ".2f") + " %"}'
                        f' | {"yes" if v["eligible"] else "no (under 10 % of its group)"} |')
         out += ['', '| F1 set N | applied N | inferred N | grasp N | ' + ' | '.join(
@@ -413,7 +426,8 @@ def write_report(bag: str | Path, folder: str | Path | None = None,
     try:
         target.mkdir(parents=True, exist_ok=True)
         names = plot(summary, target) if plots else []
-        (target / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+        (target / 'summary.json').write_text(json.dumps(summary, indent=2, allow_nan=False)
+                                             + '\n')
         (target / 'report.md').write_text(_markdown(summary, names))
     except OSError as exc:
         raise SoftgripError(f'cannot write the report into {target}: {exc.strerror}') from None

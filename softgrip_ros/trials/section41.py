@@ -128,10 +128,10 @@ class Section41Trial:
             self._gyro.clear()
             # The second half of each step: the force loop has settled there.
             grasp, push = (float(np.mean(loads[len(loads) // 2:])) for loads in self._loads)
-            f1 = max(push, 0.0)
-            along = model.external_along(f1 * self.rig.external_force.direction)
+            applied = max(push, 0.0)
+            along = model.external_along(applied * self.rig.external_force.direction)
             predicted = model.stiffness(max(grasp, 1e-3), along).displacement(
-                self.rig.external_wrench(f1))[3:]
+                self.rig.external_wrench(applied))[3:]
             results.append(StepResult(float(f1), push, grasp, angle.copy(), predicted,
                                       self.fake.last.pose[3:] - start_pose[3:]))
         return results

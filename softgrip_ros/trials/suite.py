@@ -9,6 +9,7 @@ DDS among themselves. Used by tests and benchmarks; each node's output goes to a
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass, field
 import os
 from pathlib import Path
@@ -20,10 +21,25 @@ import time
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.resources import config_file
 
+PR_SET_PDEATHSIG = 1     # linux/prctl.h
 #: Ports the fake rig makes, in the order it makes them; the last one marks it ready.
 PORTS = ('imu', 'load_cell_grasp', 'load_cell_push', 'motor_grasp', 'motor_push')
 ESTIMATOR_REMAPS = ('grasp_force:=/grasp_load_cell/force',
                     'external_force:=/push_load_cell/force')
+
+
+def _terminate_with_parent() -> None:
+    """In the child: ask Linux for SIGTERM when the parent dies (a killed trial runner).
+
+    A node in a session of its own no longer gets the terminal's Ctrl-C; without this, a
+    runner killed by SIGKILL would leave the whole fake suite running, its controllers enabled.
+    SIGTERM makes each node shut down as on Ctrl-C: motors to zero first.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass  # not Linux: the suite then outlives a killed runner
 
 
 @dataclass
@@ -110,9 +126,10 @@ class FakeSuite:
         for node in order:
             entry = NodeProcess(node, self._argv(node), self.log_dir / f'{node}.log')
             with open(entry.log, 'w') as log:
-                entry.process = subprocess.Popen(entry.argv, stdout=log,
-                                                 stderr=subprocess.STDOUT, env=dict(os.environ),
-                                                 start_new_session=self.new_session)
+                entry.process = subprocess.Popen(
+                    entry.argv, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
+                    start_new_session=self.new_session,
+                    preexec_fn=_terminate_with_parent if self.new_session else None)
             self.processes[node] = entry
             if node == 'fake_rig':
                 self._wait_for_ports(timeout)

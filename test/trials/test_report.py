@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -35,7 +36,9 @@ def synthetic(f1_steps=(0.0, 2.0, 4.0, 6.0), inferred_gain=1.1, rate=100.0) -> T
             value = f1 if t > 10.0 else 0.0
             turn = Rotation.from_rotvec([0.0, MEASURED[1] * value, MEASURED[2] * value])
             times.append(t)
-            pose.append([0.01 + MEASURED[0] * value, 0.0, 0.0,
+            # The cube sits yawed by 20 degrees: its own x is not the pose topic's.
+            pose.append([*(np.array([0.01, 0.0, 0.0])
+                           + base.apply([MEASURED[0] * value, 0.0, 0.0])),
                          *(base * turn).as_quat()])
             screw.append([PREDICTED[0] * value, 0, 0, 0, PREDICTED[1] * value,
                           PREDICTED[2] * value])
@@ -101,6 +104,27 @@ def test_a_bag_without_a_completed_configuration_says_so():
         summarize(data)
 
 
-def test_a_single_step_has_no_slope():
+def test_a_single_step_has_no_slope_and_the_summary_stays_json():
     result = errors(steady_values(synthetic(f1_steps=(3.0,))))
     assert math.isnan(result['position_error_pct'])
+    summary = summarize(synthetic(f1_steps=(3.0,)))
+    assert summary['position_error_pct'] is None
+    assert summary['configurations']['a']['components']['dx']['measured_slope'] is None
+    json.dumps(summary, allow_nan=False)  # no NaN in summary.json
+
+
+def test_a_pose_topic_of_another_type_is_a_one_line_error(tmp_path):
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+
+    from softgrip_ros.trials.bag import BagWriter, Topic
+    from softgrip_ros.trials.report import load_trial
+
+    writer = BagWriter(tmp_path / 'bag', custom_data={'softgrip.protocol': 'x',
+                                                       'softgrip.pose_topic': '/mocap'})
+    index = writer.add_topic(Topic('/mocap', 'nav_msgs/msg/Odometry'))
+    writer.write(index, 1, serialize_message(Odometry()))
+    writer.close()
+    with pytest.raises(SoftgripError, match='/mocap is nav_msgs/msg/Odometry: the report needs '
+                                            'geometry_msgs/msg/PoseStamped'):
+        load_trial(tmp_path / 'bag')
