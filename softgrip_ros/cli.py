@@ -203,10 +203,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return cmd_trial_run(args)
 
 
+#: What each stream should deliver (messages/s, first to last message in the bag): the IMU at
+#: 1 kHz, the HX711s at 80 Hz, the force loops at 500 Hz, ground truth at 100 Hz; the
+#: estimator's forward model per F1 sample, its inverse at inverse_rate.
+NOMINAL_RATES = {
+    '/imu/data': 1000.0, '/imu/data_raw': 1000.0, '/grasp_load_cell/force': 80.0,
+    '/push_load_cell/force': 80.0, '/grasp_load_cell/raw': 80.0, '/push_load_cell/raw': 80.0,
+    '/grasp_force_controller/state': 500.0, '/push_force_controller/state': 500.0,
+    '/fake_rig/truth/pose': 100.0, '/fake_rig/truth/external_force': 100.0,
+    '/stiffness_estimator/displacement': 80.0,
+    '/stiffness_estimator/inferred_external_force': 100.0,
+}
+
+
 def cmd_trial_run(args: argparse.Namespace) -> int:
     """Run a protocol, record it, and write its report."""
     from softgrip_ros.nodes.trial_runner import ProgressBar, run_trial
-    from softgrip_ros.trials.bag import bag_counts, bag_seconds
+    from softgrip_ros.trials.bag import bag_topics
     from softgrip_ros.trials.report import summary_table, write_report
 
     if args.out is not None and not args.out.strip():
@@ -238,11 +251,14 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
     finally:
         bar.done()
     print(f'trial recorded in {time.monotonic() - started:.0f} s; bag {out / "bag"}')
-    counts = bag_counts(out / 'bag')
-    seconds = bag_seconds(out / 'bag')
-    print(format_table(('topic', 'type', 'messages', 'per s'),
-                       [(topic, kind, count, f'{count / seconds:.1f}' if seconds else '-')
-                        for topic, (kind, count) in sorted(counts.items())]))
+    topics = bag_topics(out / 'bag')
+    rows = []
+    for topic, (kind, count, rate) in sorted(topics.items()):
+        nominal = NOMINAL_RATES.get(topic)
+        verdict = '' if nominal is None else ('ok' if rate >= 0.8 * nominal else 'LOW')
+        rows.append((topic, kind, count, f'{rate:.1f}' if rate else '-',
+                     '-' if nominal is None else f'{nominal:g}', verdict))
+    print(format_table(('topic', 'type', 'messages', 'per s', 'nominal', ''), rows))
     summary = write_report(out / 'bag', out)
     print('\n' + summary_table(summary))
     print(f'\nreport: {out / "report.md"}')

@@ -275,3 +275,29 @@ def bag_seconds(path: str | Path) -> float:
         return reader.duration * 1e-9
     finally:
         reader.close()
+
+
+def bag_topics(path: str | Path) -> dict[str, tuple[str, int, float]]:
+    """Return every topic's type, message count and rate (messages/s, first to last message).
+
+    Reads every message's time (not its data): a few seconds for a trial's bag.
+    """
+    reader = read_bag(path)
+    try:
+        first: dict[str, int] = {}
+        last: dict[str, int] = {}
+        count: dict[str, int] = {}
+        kinds = {c.topic: c.msgtype for c in reader.connections}
+        for connection, stamp, _ in reader.messages():
+            topic = connection.topic
+            first.setdefault(topic, stamp)
+            last[topic] = stamp
+            count[topic] = count.get(topic, 0) + 1
+    finally:
+        reader.close()
+    out = {}
+    for topic, kind in kinds.items():
+        n = count.get(topic, 0)
+        span = (last.get(topic, 0) - first.get(topic, 0)) * 1e-9
+        out[topic] = (kind, n, (n - 1) / span if n > 1 and span > 0 else 0.0)
+    return out
