@@ -52,7 +52,8 @@ motors:                     # the linear motors' drivers; physical constants fee
     moving_mass: 0.15       # kg: rod, load cell and fingertip
     viscous_friction: 20.0  # N*s/m
     electrical_time_constant: 0.002  # s
-    travel: [-0.020, 0.008] # m: end stops, from where the fingertip first touches the cube
+    travel: [-0.020, 0.035] # m: end stops, from where the fingertip first touches the cube;
+                            # room for section 4.3's softest fingertips at 30 N (~13 mm each)
   push:                     # linear motor 2: F1 at external_force.point, along its direction
     max_force: 20.0
     command_timeout: 0.1
