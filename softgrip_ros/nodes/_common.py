@@ -20,8 +20,14 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from softgrip_ros.errors import ConfigError, SoftgripError
+
+#: Latched: the last value, reliably, also to subscribers that join later (calibrations, faults,
+#: the grasp stiffness, trial metadata).
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _one_line(exc: Exception) -> str:

@@ -33,7 +33,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool
@@ -45,7 +45,7 @@ from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
-from softgrip_ros.nodes._common import Declarer, run_node
+from softgrip_ros.nodes._common import LATCHED, Declarer, run_node
 from softgrip_ros.sim.pty import resolve_port
 
 AXES = ('x', 'y', 'z')
@@ -53,8 +53,6 @@ PD_KEYS = ('kp', 'kd', 'ki', 'feed_forward', 'derivative_cutoff', 'min_output', 
            'slew_rate', 'setpoint_rate')
 SAFETY_KEYS = ('stale_timeout', 'max_force')
 STATE_NAMES = ['setpoint', 'measured', 'error', 'command', 'p', 'd', 'i', 'feed_forward']
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 SWITCH_INTERVAL = 0.0002  # s
 

@@ -27,7 +27,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, Temperature
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -40,7 +40,13 @@ from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import I2CDevice, SerialPort, SMBusDevice
 from softgrip_ros.errors import ConfigError, DeviceError
-from softgrip_ros.nodes._common import MAX_COLLECTION_WAIT, Declarer, SampleHandover, run_node
+from softgrip_ros.nodes._common import (
+    LATCHED,
+    MAX_COLLECTION_WAIT,
+    Declarer,
+    SampleHandover,
+    run_node,
+)
 from softgrip_ros.sim.pty import resolve_port
 from softgrip_ros.trials.calibration import (
     ACCEL_MODES,
@@ -53,8 +59,6 @@ from softgrip_ros.trials.calibration import (
 TRANSPORTS = ('i2c', 'serial', 'sim')
 #: Identical consecutive readings that mark a frozen sensor: real data always carries noise.
 FROZEN_AFTER = 50
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ImuDriverNode(Node):

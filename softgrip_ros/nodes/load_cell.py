@@ -19,7 +19,7 @@ from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -37,7 +37,13 @@ from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
-from softgrip_ros.nodes._common import MAX_COLLECTION_WAIT, Declarer, SampleHandover, run_node
+from softgrip_ros.nodes._common import (
+    LATCHED,
+    MAX_COLLECTION_WAIT,
+    Declarer,
+    SampleHandover,
+    run_node,
+)
 from softgrip_ros.sim.pty import resolve_port
 from softgrip_ros.trials.calibration import (
     LoadCellCalibration,
@@ -47,8 +53,6 @@ from softgrip_ros.trials.calibration import (
 )
 
 AXES = ('x', 'y', 'z')
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Diagnostics stay at ERROR for this long after the last saturated code.
 SATURATION_HOLD = 2.0
 

@@ -32,7 +32,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
@@ -49,12 +49,10 @@ from softgrip_ros.model.estimator import (
     rig_with_overrides,
 )
 from softgrip_ros.model.rig import RigDescription, load_rig
-from softgrip_ros.nodes._common import Declarer, run_node
+from softgrip_ros.nodes._common import LATCHED, Declarer, run_node
 from softgrip_ros.resources import config_file
 
 AXES = ('x', 'y', 'z')
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTING_NAMES = ('stale_timeout', 'stiffness_tolerance', 'min_grasp', 'max_condition',
                  'auto_reference', 'steady_time', 'steady_tolerance', 'reference_max_external',
                  'reference_rearm')

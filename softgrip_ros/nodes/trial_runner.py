@@ -49,6 +49,7 @@ import yaml
 from softgrip_ros import __version__
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.model.rig import load_rig, parse_rig, safe_load_yaml
+from softgrip_ros.nodes._common import LATCHED
 from softgrip_ros.nodes.recorder import TopicRecorder
 from softgrip_ros.resources import config_file
 from softgrip_ros.trials.bag import BagWriter
@@ -72,8 +73,6 @@ CALIBRATION_TOPICS = ('/imu/calibration', '/grasp_load_cell/calibration',
 EVENTS_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 FRESH = 0.5          # s: an older grasp-force sample is not "the grasp force now"
 ENABLE_TIMEOUT = 30.0
 SETTLE = 0.5         # s an enabled controller must stay unfaulted
