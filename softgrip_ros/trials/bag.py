@@ -268,15 +268,6 @@ def bag_counts(path: str | Path) -> dict[str, tuple[str, int]]:
         reader.close()
 
 
-def bag_seconds(path: str | Path) -> float:
-    """Return a bag's duration (s) from its metadata, first message to last."""
-    reader = read_bag(path)
-    try:
-        return reader.duration * 1e-9
-    finally:
-        reader.close()
-
-
 def bag_topics(path: str | Path) -> dict[str, tuple[str, int, float]]:
     """Return every topic's type, message count and rate (messages/s, first to last message).
 

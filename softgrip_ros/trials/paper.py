@@ -25,7 +25,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from softgrip_ros.model.rig import RigDescription, parse_rig
-from softgrip_ros.trials.stiffness_fit import scaled_modulus
+from softgrip_ros.trials.report import slope
+from softgrip_ros.trials.stiffness_fit import predicted_displacements
 
 #: Table 3 of the paper (../shared/paper/tables.md): F1 (N) -> pixel (x, y) of P1, P2, P3.
 TABLE3 = {
@@ -66,20 +67,12 @@ def measurements() -> dict[str, Any]:
             'mm_per_px': mm_per_px}
 
 
-def _slope(x: list[float], y: list[float]) -> float:
-    return float(np.polyfit(x, y, 1)[0])
-
-
 def model_response(rig: RigDescription, f1: list[float], scale: float = 1.0) -> dict[str, float]:
     """Return the model's turn (deg/N) about z and translation (mm/N) in x-y at this scale."""
-    if scale != 1.0:
-        rig = scaled_modulus(rig, scale)
-    model = rig.grasp_model()
-    direction = rig.external_force.direction
-    d = np.array([model.stiffness(rig.grasp_force, model.external_along(f * direction))
-                  .displacement(rig.external_wrench(f)) for f in f1])
-    turn = _slope(f1, list(np.degrees(d[:, 5])))
-    move = math.hypot(_slope(f1, list(d[:, 0] * 1e3)), _slope(f1, list(d[:, 1] * 1e3)))
+    d = predicted_displacements(rig, f1, [rig.grasp_force] * len(f1), scale)
+    x = np.array(f1)
+    turn = slope(x, np.degrees(d[:, 5]))
+    move = math.hypot(slope(x, d[:, 0] * 1e3), slope(x, d[:, 1] * 1e3))
     return {'turn_deg_per_n': turn, 'translation_mm_per_n': move}
 
 
@@ -105,10 +98,11 @@ def validate(rig: RigDescription) -> dict[str, Any]:
     """Return the comparison (see the module docstring) as a JSON-able dict."""
     m = measurements()
     f1 = m['f1_n']
-    measured = {'turn_deg_per_n': _slope(f1, m['turn_deg']),
-                'translation_mm_per_n': math.hypot(
-                    _slope(f1, [t[0] for t in m['translation_mm']]),
-                    _slope(f1, [t[1] for t in m['translation_mm']]))}
+    x = np.array(f1)
+    moves = np.array(m['translation_mm'])
+    measured = {'turn_deg_per_n': slope(x, np.array(m['turn_deg'])),
+                'translation_mm_per_n': math.hypot(slope(x, moves[:, 0]),
+                                                   slope(x, moves[:, 1]))}
     rows = []
     for label, variant in (('this rig (held fingertip, load sharing)', rig),
                            ("the paper's model (grounded, equal loads)", paper_variant(rig))):

@@ -56,14 +56,22 @@ def scaled_modulus(rig: RigDescription, scale: float) -> RigDescription:
     return rig_with_overrides(rig, overrides, f'stiffness scale {scale:g}')
 
 
-def model_slopes(rig: RigDescription, steps: list[StepValues], scale: float = 1.0) -> np.ndarray:
-    """Return the model's displacement slopes against F1 at the steps' measured forces."""
+def predicted_displacements(rig: RigDescription, f1: list[float], grasp: list[float],
+                            scale: float = 1.0) -> np.ndarray:
+    """Return the model's displacement screws (k, 6) at each F1 and grasp force (N).
+
+    Each contact is taken at its own load, as the rig's load sharing says.
+    """
     model = scaled_modulus(rig, scale).grasp_model() if scale != 1.0 else rig.grasp_model()
     direction = rig.external_force.direction
+    return np.array([model.stiffness(max(g, 1e-3), model.external_along(f * direction))
+                     .displacement(rig.external_wrench(f)) for f, g in zip(f1, grasp)])
+
+
+def model_slopes(rig: RigDescription, steps: list[StepValues], scale: float = 1.0) -> np.ndarray:
+    """Return the model's displacement slopes against F1 at the steps' measured forces."""
     f1 = np.array([s.applied_f1_n for s in steps])
-    predicted = np.array([
-        model.stiffness(max(s.grasp_n, 1e-3), model.external_along(s.applied_f1_n * direction))
-        .displacement(rig.external_wrench(s.applied_f1_n)) for s in steps])
+    predicted = predicted_displacements(rig, list(f1), [s.grasp_n for s in steps], scale)
     return np.array([slope(f1, predicted[:, i]) for i in range(6)])
 
 

@@ -21,6 +21,7 @@ from softgrip_ros.model.estimator import (
 )
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.resources import config_file
+from softgrip_ros.trials.paper import paper_variant
 
 MS = 1_000_000
 T0 = 1_000_000_000_000  # ns: any positive clock
@@ -101,7 +102,7 @@ def test_inverse_recovers_f1_and_the_library_contact_wrenches(rig, grasp, f1):
 
 
 def test_the_paper_model_inverse_is_exact_in_one_sample(rig):
-    paper = paper_model(rig)
+    paper = paper_variant(rig)
     est = grasped(paper, 30.0)
     stiffness, expected = library(paper, 30.0, 5.0)
     inference = est.on_orientation(T0 + 2 * MS, turned(REFERENCE, expected.displacement[3:]),
@@ -112,15 +113,8 @@ def test_the_paper_model_inverse_is_exact_in_one_sample(rig):
                                rtol=1e-9, atol=1e-9)
 
 
-def paper_model(rig):
-    """Return the rig under the paper's model: no held fingertip, equal contact loads."""
-    from softgrip_ros.trials.paper import paper_variant
-
-    return paper_variant(rig)
-
-
 def test_the_residual_is_measured_less_predicted_and_unexplained_turn_is_kept(rig):
-    rig = paper_model(rig)
+    rig = paper_variant(rig)
     est = grasped(rig)
     _, expected = library(rig, 30.0, 4.0)
     est.on_external(T0 + MS, 4.0, T0 + MS)
