@@ -29,6 +29,9 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- The dashboard's browser test also needs Debian's chromium and chromium-driver packages
+       (.ci/run installs them); without them it is skipped outside CI, and fails in CI. -->
+  <test_depend>python3-selenium</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

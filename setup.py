@@ -10,11 +10,15 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(include=[PACKAGE, PACKAGE + '.*']),
+    # The dashboard's page, served from the installed package (no CDN, no internet).
+    package_data={PACKAGE + '.dashboard': ['static/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/config/protocols', glob('config/protocols/*.yaml')),
+        ('share/' + PACKAGE + '/config/plotjuggler', glob('config/plotjuggler/*.xml')),
+        ('share/' + PACKAGE + '/config/foxglove', glob('config/foxglove/*.json')),
     ],
     # Dependencies live in package.xml (rosdep) and requirements.txt (pip); listing them here
     # too would let pip re-resolve the ROS wheels behind the pinned file's back.
@@ -35,6 +39,7 @@ setup(
             'stiffness_estimator = softgrip_ros.nodes.stiffness_estimator:main',
             'recorder = softgrip_ros.nodes.recorder:main',
             'trial_runner = softgrip_ros.nodes.trial_runner:main',
+            'dashboard = softgrip_ros.nodes.dashboard:main',
         ],
     },
 )

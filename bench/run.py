@@ -8,6 +8,7 @@ import sys
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import bench_dashboard  # noqa: E402
 import bench_estimator  # noqa: E402
 import bench_fake_rig  # noqa: E402
 import bench_force_controller  # noqa: E402
@@ -33,7 +34,9 @@ def main() -> int:
     status = status or bench_force_controller.main(
         ['--json', str(results / 'force_controller.json')])
     print()
-    return status or bench_estimator.main(['--json', str(results / 'estimator.json')])
+    status = status or bench_estimator.main(['--json', str(results / 'estimator.json')])
+    print()
+    return status or bench_dashboard.main(['--json', str(results / 'dashboard.json')])
 
 
 if __name__ == '__main__':

@@ -265,6 +265,21 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dashboard(args: argparse.Namespace) -> int:
+    """Run the dashboard node with its params file, as `ros2 run softgrip_ros dashboard`."""
+    from softgrip_ros.nodes.dashboard import main as dashboard_main
+
+    if args.port > 65535:
+        raise SoftgripError(f'--port must be at most 65535, got {args.port}')
+    def text(value: str) -> str:  # a YAML string whatever it holds: '0123' is not a number
+        return "'" + value.replace("'", "''") + "'"
+
+    dashboard_main(['--ros-args', '--params-file', str(config_file('dashboard.yaml')),
+                    '-p', f'host:={text(args.host)}', '-p', f'port:={args.port}',
+                    '-p', f'token:={text(args.token)}'])
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """Rebuild a trial's report from its bag alone."""
     from softgrip_ros.trials.report import summary_table, write_report
@@ -502,6 +517,16 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument('--config', help='rig description (default: the installed rig.yaml)')
     paper.add_argument('--json', action='store_true', help='print JSON')
     paper.set_defaults(func=cmd_validate_paper)
+
+    dashboard = commands.add_parser('dashboard', help='the live browser dashboard (a ROS node)')
+    dashboard.add_argument('--host', default='127.0.0.1',
+                           help='address to serve on (default 127.0.0.1; elsewhere a token '
+                                'is required)')
+    dashboard.add_argument('--port', type=_int_at_least(0), default=8080,
+                           help='TCP port (default 8080; 0: any free port)')
+    dashboard.add_argument('--token', default='',
+                           help='access token off loopback (default: one is generated)')
+    dashboard.set_defaults(func=cmd_dashboard)
 
     report = commands.add_parser('report', help="rebuild a trial's report from its bag")
     report.add_argument('bag', help='the bag folder (with metadata.yaml)')

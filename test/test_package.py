@@ -11,7 +11,7 @@ import sys
 import xml.etree.ElementTree as ET
 
 ROOT = Path(__file__).resolve().parent.parent
-CORE_PACKAGES = ('model', 'devices', 'control', 'sim', 'trials')
+CORE_PACKAGES = ('model', 'devices', 'control', 'sim', 'trials', 'dashboard')
 
 
 def rosdep_keys() -> set[str]:

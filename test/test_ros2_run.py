@@ -145,3 +145,32 @@ def test_imu_driver_runs_with_an_installed_params_file_in_a_namespace(workspace)
         output, _ = process.communicate(timeout=30)
     assert process.returncode == 0, output
     assert 'MPU6050 over sim' in output
+
+
+def test_the_dashboard_serves_its_page_from_the_colcon_install(workspace):
+    import re
+    import urllib.request
+
+    ws, env = workspace
+    share = ws / 'install/softgrip_ros/share/softgrip_ros/config'
+    assert (share / 'plotjuggler/softgrip.xml').is_file()
+    assert (share / 'foxglove/softgrip.json').is_file()
+    exe = ros2run_resolve(env, 'softgrip_ros', 'dashboard')
+    process = subprocess.Popen([str(exe), '--ros-args', '-p', 'port:=0'],
+                               env={**env, 'RCUTILS_LOGGING_BUFFERED_STREAM': '0'},
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        seen = []
+        for line in process.stdout:   # the log's lines, then the address on stdout
+            seen.append(line)
+            if match := re.search(r'dashboard: open (http://\S+)', line):
+                break
+        assert match, ''.join(seen)
+        with urllib.request.urlopen(match.group(1) + 'static/dashboard.js', timeout=10) as js:
+            assert b'EventSource' in js.read()
+        with urllib.request.urlopen(match.group(1), timeout=10) as page:
+            assert b'/static/dashboard.js' in page.read()
+    finally:
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=30)
+    assert process.returncode == 0, output

@@ -118,6 +118,12 @@ class Declarer:
             description=description, read_only=read_only, integer_range=[
                 IntegerRange(from_value=int(low), to_value=int(high), step=1)]))
 
+    def strings(self, name: str, default: list[str], description: str, *,
+                read_only: bool = False) -> list[str]:
+        """Declare a string-array parameter."""
+        return list(self._declare(name, list(default), ParameterDescriptor(
+            description=description, read_only=read_only)))
+
     def integers(self, name: str, default: list[int], description: str, *,
                  read_only: bool = False) -> list[int]:
         """Declare an integer-array parameter."""

@@ -17,10 +17,7 @@ import time
 
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import JointState
-from std_srvs.srv import SetBool
+from suite_watch import SHORT, MotorWatch, softgrip
 from waiting import wait_for
 import yaml
 
@@ -28,15 +25,6 @@ from softgrip_ros.trials.bag import bag_counts
 from softgrip_ros.trials.report import load_trial
 from softgrip_ros.trials.suite import FakeSuite
 
-SHORT = {
-    'protocol': 'short',
-    'title': 'three F1 steps, for tests',
-    'configurations': [{'name': 'd20_e1_g30',
-                        'fingertip': {'diameter': 0.020, 'youngs_modulus': 1.0e6},
-                        'grasp_force': 30.0}],
-    'steady': {'tolerance': 0.3, 'time': 0.5, 'timeout': 15.0},
-    'external_force': {'from': 0.0, 'to': 4.0, 'step': 2.0, 'hold': 1.2, 'record': 0.4},
-}
 #: Topics a trial bag must hold, each with a lower bound on its rate (messages per second of
 #: trial): the drivers' and controllers' configured rates, with room for a loaded machine.
 RATES = {
@@ -47,13 +35,6 @@ RATES = {
 }
 LATCHED_ONCE = ('/softgrip/trial/metadata', '/imu/calibration',
                 '/grasp_load_cell/calibration', '/push_load_cell/calibration')
-
-
-def softgrip(*args: str, **kwargs) -> subprocess.Popen:
-    """Start the softgrip command as a user would (a process of its own)."""
-    return subprocess.Popen([sys.executable, '-m', 'softgrip_ros.cli', *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ), **kwargs)
 
 
 @pytest.fixture(scope='module')
@@ -144,41 +125,6 @@ def test_calibration_recovers_fingertips_made_stiffer_on_purpose(protocol, nomin
     for row in result['cross_validation']:
         assert row['calibrated']['angle_error_pct'] > row['uncalibrated']['angle_error_pct'] or (
             row['fit_on'] == str(nominal_trial[0] / 'bag'))
-
-
-class MotorWatch:
-    """Watches the fake rig's motors (what the drivers apply from the commands on the ptys)."""
-
-    def __init__(self, context) -> None:
-        self.node = rclpy.create_node('motor_watch', context=context)
-        self.latest: JointState | None = None
-        self.node.create_subscription(JointState, '/fake_rig/truth/motors', self._on, 10)
-        self.commands: dict[str, float] = {}
-        for name in ('grasp_force_controller', 'push_force_controller'):
-            self.node.create_subscription(
-                JointState, f'/{name}/state',
-                lambda m, n=name: self.commands.__setitem__(n, m.position[3]),
-                qos_profile_sensor_data)
-        self.disable = {name: self.node.create_client(SetBool, f'/{name}/enable')
-                        for name in ('grasp_force_controller', 'push_force_controller')}
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def _on(self, message: JointState) -> None:
-        self.latest = message
-
-    def make_safe(self) -> None:
-        for client in self.disable.values():
-            if client.wait_for_service(timeout_sec=5.0):
-                future = client.call_async(SetBool.Request(data=False))
-                wait_for(future.done, 5)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
 
 
 @pytest.fixture(scope='module')
@@ -272,5 +218,11 @@ def test_on_the_real_rig_the_runner_asks_for_the_fingertip_and_refuses_without_a
                       'a terminal (fit them and pass --assume-fitted)']
     # Nothing half-done: the bag is closed and says why the trial stopped.
     data = load_trial(out / 'bag')
-    assert data.events[-1]['kind'] == 'trial_failed'
-    assert 'stdin is not a terminal' in data.events[-1]['reason']
+    kinds = [e['kind'] for e in data.events]
+    # With no controller answering (none running, or too busy to answer in time), make-safe
+    # says so after the failure: recorded, never hidden.
+    if kinds[-1] == 'make_safe_failed':
+        assert 'not disabled' in run.stderr, run.stderr
+        kinds.pop()
+    assert kinds[-1] == 'trial_failed', run.stderr
+    assert 'stdin is not a terminal' in data.events[len(kinds) - 1]['reason']

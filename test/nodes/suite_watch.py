@@ -1,0 +1,66 @@
+"""What the whole-suite node tests share: a short protocol, the softgrip command, a motor watch."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
+from waiting import wait_for
+
+#: A protocol of three F1 steps: a trial in well under a minute.
+SHORT = {
+    'protocol': 'short',
+    'title': 'three F1 steps, for tests',
+    'configurations': [{'name': 'd20_e1_g30',
+                        'fingertip': {'diameter': 0.020, 'youngs_modulus': 1.0e6},
+                        'grasp_force': 30.0}],
+    'steady': {'tolerance': 0.3, 'time': 0.5, 'timeout': 15.0},
+    'external_force': {'from': 0.0, 'to': 4.0, 'step': 2.0, 'hold': 1.2, 'record': 0.4},
+}
+def softgrip(*args: str, **kwargs) -> subprocess.Popen:
+    """Start the softgrip command as a user would (a process of its own)."""
+    return subprocess.Popen([sys.executable, '-m', 'softgrip_ros.cli', *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ), **kwargs)
+
+
+class MotorWatch:
+    """Watches the fake rig's motors (what the drivers apply from the commands on the ptys)."""
+
+    def __init__(self, context) -> None:
+        self.node = rclpy.create_node('motor_watch', context=context)
+        self.latest: JointState | None = None
+        self.node.create_subscription(JointState, '/fake_rig/truth/motors', self._on, 10)
+        self.commands: dict[str, float] = {}
+        for name in ('grasp_force_controller', 'push_force_controller'):
+            self.node.create_subscription(
+                JointState, f'/{name}/state',
+                lambda m, n=name: self.commands.__setitem__(n, m.position[3]),
+                qos_profile_sensor_data)
+        self.disable = {name: self.node.create_client(SetBool, f'/{name}/enable')
+                        for name in ('grasp_force_controller', 'push_force_controller')}
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on(self, message: JointState) -> None:
+        self.latest = message
+
+    def make_safe(self) -> None:
+        for client in self.disable.values():
+            if client.wait_for_service(timeout_sec=5.0):
+                future = client.call_async(SetBool.Request(data=False))
+                wait_for(future.done, 5)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
