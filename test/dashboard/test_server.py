@@ -250,10 +250,20 @@ def test_slow_clients_cannot_take_more_than_the_connection_limit():
         time.sleep(0.3)   # both accepted, each holding a thread while it sends nothing
         extra = socket.create_connection(('127.0.0.1', server.port), timeout=10)
         extra.sendall(b'GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n')
-        assert extra.recv(100) == b''   # closed unanswered
+        try:
+            answer = extra.recv(100)
+        except ConnectionResetError:   # closed with our request unread: a reset, as good
+            answer = b''
+        assert answer == b''   # closed unanswered
         extra.close()
         idle.pop().close()
-        assert wait_for(lambda: call(server, 'GET', '/api/state')[0] == 200, 10)
+
+        def served_again() -> bool:
+            try:   # until the closed connection's thread has given its slot back
+                return call(server, 'GET', '/api/state')[0] == 200
+            except (ConnectionError, http.client.HTTPException):
+                return False
+        assert wait_for(served_again, 10)
     finally:
         for connection in idle:
             connection.close()
