@@ -20,6 +20,7 @@
     reference_force: 10.0     # N, for ~/calibrate_span
     steady_max_stddev: 200.0  # counts
     stale_timeout: 0.5
+    frozen_samples: 40        # identical counts in a row (0.5 s at 80 Hz): frozen, no force
     median_window: 0          # 0 off; odd 3..15 against spikes
     lowpass_cutoff: 0.0       # Hz; 0 off
 
@@ -38,5 +39,6 @@
     reference_force: 5.0
     steady_max_stddev: 200.0
     stale_timeout: 0.5
+    frozen_samples: 40
     median_window: 0
     lowpass_cutoff: 0.0

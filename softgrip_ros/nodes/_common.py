@@ -131,6 +131,37 @@ class Declarer:
             description=description, read_only=read_only)))
 
 
+#: How often a node looks at its own health (s); it publishes /diagnostics once a second, and
+#: at once when a level changes (DiagnosticsGate).
+DIAGNOSTICS_CHECK = 0.2
+
+
+class DiagnosticsGate:
+    """A /diagnostics publisher that says a change of level at once, and the rest at 1 Hz.
+
+    Nodes check their health every :data:`DIAGNOSTICS_CHECK` and hand every result here: it
+    goes out when a status's level differs from the last one sent (an unplugged port shows
+    within a fraction of a second, not at the next whole second), or when ``period`` has passed.
+    """
+
+    def __init__(self, publisher: Any, period: float = 1.0, clock=time.monotonic) -> None:
+        self._publisher = publisher
+        self._period = period
+        self._clock = clock
+        self._last: tuple | None = None
+        self._sent = -float('inf')
+
+    def publish(self, message: Any) -> bool:
+        """Publish ``message`` (a DiagnosticArray) if due; return whether it was."""
+        levels = tuple((s.name, bytes(s.level)) for s in message.status)
+        now = self._clock()
+        if levels == self._last and now - self._sent < self._period:
+            return False
+        self._publisher.publish(message)
+        self._last, self._sent = levels, now
+        return True
+
+
 #: A service refuses a collection (a calibration, a tare) that would wait longer than this.
 MAX_COLLECTION_WAIT = 120.0  # s
 

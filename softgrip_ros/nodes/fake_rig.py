@@ -62,15 +62,15 @@ class FakeRigNode(Node):
         self._external_pub = self.create_publisher(WrenchStamped, '~/truth/external_force', 10)
         self._motors_pub = self.create_publisher(JointState, '~/truth/motors', 10)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._services = [self._fault_service(port, kind) for port in PORT_NAMES
+        self._own_services = [self._fault_service(port, kind) for port in PORT_NAMES
                           for kind in ('inject_garbage', 'flip_bit', 'corrupt_crc')]
         for name, code in (('i2c_nack_burst', errno.EREMOTEIO), ('i2c_eio_burst', errno.EIO)):
-            self._services.append(self.create_service(
+            self._own_services.append(self.create_service(
                 Trigger, f'~/imu/{name}', self._i2c_burst_handler(code)))
         for index, (port, _) in enumerate(MOTORS):
-            self._services.append(self.create_service(Trigger, f'~/{port}/non_finite_ack',
+            self._own_services.append(self.create_service(Trigger, f'~/{port}/non_finite_ack',
                                                       self._non_finite_ack(index)))
-        self._services.append(self.create_service(Trigger, '~/reset_cube', self._reset_cube))
+        self._own_services.append(self.create_service(Trigger, '~/reset_cube', self._reset_cube))
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self._apply([self.get_parameter(f'fault.{name}') for name in STATE_FAULTS])

@@ -45,7 +45,13 @@ from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
-from softgrip_ros.nodes._common import LATCHED, Declarer, run_node
+from softgrip_ros.nodes._common import (
+    DIAGNOSTICS_CHECK,
+    LATCHED,
+    Declarer,
+    DiagnosticsGate,
+    run_node,
+)
 from softgrip_ros.sim.pty import resolve_port
 
 AXES = ('x', 'y', 'z')
@@ -95,7 +101,8 @@ class ForceControllerNode(Node):
                                     name=f'{self.get_name()}-acks')
         self._state_pub = self.create_publisher(JointState, '~/state', qos_profile_sensor_data)
         self._fault_pub = self.create_publisher(String, '~/fault', LATCHED)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics_pub = DiagnosticsGate(
+            self.create_publisher(DiagnosticArray, '/diagnostics', 10))
         # The force samples are taken by the loop thread itself, through an executor of its
         # own on a companion node: a second Python thread running rclpy's executor would hold
         # the interpreter lock for hundreds of microseconds at every sample, and the loop's
@@ -118,7 +125,7 @@ class ForceControllerNode(Node):
                                                    callback_group=group)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(DIAGNOSTICS_CHECK, self._publish_diagnostics)
         self._publish_fault()
         self.get_logger().info(
             f'force loop on {self.port} (motor {p["motor_id"]}), force from {p["force_topic"]} '
@@ -381,6 +388,9 @@ class ForceControllerNode(Node):
             'period_error_p99_ms': round(jitter * 1e3, 3),
             'sample_age_s': 'never' if age is None else round(age, 3),
             'internal_errors': self.internal_errors, 'last_error': self.link.stats.last_error}
+        # What the driver's acknowledgements held that was dropped (bad CRC, garbage, a
+        # non-finite value): counted, never used.
+        values.update(self._reader.parser.stats.as_dict())
         if self.loop.state is LoopState.FAULT:
             level, text = DiagnosticStatus.ERROR, f'fault: {self.loop.fault}'
         elif self.link.state is LinkState.DISCONNECTED:

@@ -35,15 +35,18 @@ from std_srvs.srv import Trigger
 from softgrip_ros import conversions
 from softgrip_ros.control.orientation import FilterGains, OrientationFilter
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.imu import ImuConfig, ImuFrameDecoder, Mpu6050, StampedSample
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import I2CDevice, SerialPort, SMBusDevice
 from softgrip_ros.errors import ConfigError, DeviceError
 from softgrip_ros.nodes._common import (
+    DIAGNOSTICS_CHECK,
     LATCHED,
     MAX_COLLECTION_WAIT,
     Declarer,
+    DiagnosticsGate,
     SampleHandover,
     run_node,
 )
@@ -84,7 +87,8 @@ class ImuDriverNode(Node):
         self._temperature_pub = self.create_publisher(Temperature, 'imu/temperature',
                                                       qos_profile_sensor_data)
         self._calibration_pub = self.create_publisher(String, 'imu/calibration', LATCHED)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics_pub = DiagnosticsGate(
+            self.create_publisher(DiagnosticArray, '/diagnostics', 10))
 
         # State shared with the reader thread: plain attributes, swapped whole.
         self.calibration = ImuCalibration()
@@ -105,8 +109,7 @@ class ImuDriverNode(Node):
         self._last_sample_monotonic: float | None = None
         self._next_temperature_ns = 0
         self._temperature_period_ns = round(1e9 / p['temperature_rate'])
-        self._last_counts: tuple | None = None
-        self._repeats = 0
+        self.frozen = FrozenDetector(FROZEN_AFTER)
         self._window_start = (time.monotonic(), 0)
         self.measured_rate = 0.0
         self._load_calibration()
@@ -122,14 +125,14 @@ class ImuDriverNode(Node):
         self.add_post_set_parameters_callback(self._apply)
         # Their own callback group, so that a multi-threaded executor (a user's own, in a
         # process of several nodes) can run diagnostics while a calibration waits.
-        self._services = [
+        self._own_services = [
             self.create_service(Trigger, '~/calibrate', self._calibrate_service,
                                 callback_group=self._services_group),
             self.create_service(Trigger, '~/set_reference', self._reference_service,
                                 callback_group=self._services_group),
             self.create_service(Trigger, '~/reset_orientation', self._reset_orientation,
                                 callback_group=self._services_group)]
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(DIAGNOSTICS_CHECK, self._publish_diagnostics)
         self.get_logger().info(
             f'MPU6050 over {p["transport"]} ({self.hardware_id}) at {self.config.rate:g} Hz, '
             f'dlpf {self.config.dlpf}, +-{self.config.gyro_range} deg/s, '
@@ -383,11 +386,7 @@ class ImuDriverNode(Node):
             accel, gyro = sample.accel, sample.gyro
             if handover.active:
                 handover.offer(gyro, accel)
-            counts = (accel, gyro)
-            if counts == self._last_counts:
-                self._repeats += 1
-            else:
-                self._repeats, self._last_counts = 0, counts
+            self.frozen.update((accel, gyro))
             accel = (accel[0] - ao[0], accel[1] - ao[1], accel[2] - ao[2])
             gyro = (gyro[0] - gb[0], gyro[1] - gb[1], gyro[2] - gb[2])
             published = self._last_published_ns
@@ -549,7 +548,7 @@ class ImuDriverNode(Node):
             level, text = DiagnosticStatus.ERROR, f'disconnected: {self.link.stats.last_error}'
         elif age is None or age > self._p['stale_timeout']:
             level, text = DiagnosticStatus.STALE, 'no recent samples'
-        elif self._repeats >= FROZEN_AFTER:
+        elif self.frozen.frozen:
             level, text = DiagnosticStatus.WARN, 'readings frozen: the sensor repeats itself'
         elif self.calibration_state.startswith('failed'):
             level, text = DiagnosticStatus.WARN, f'calibration {self.calibration_state}'

@@ -7,6 +7,10 @@ config/load_cells.yaml``. Publishes ``~/force`` (geometry_msgs/WrenchStamped: th
 raw counts, y the counts less the offset, z 1.0 for a saturated code), and, reliable and
 transient-local, ``~/calibration`` (the calibration in use, as its file's YAML). Services
 ``~/tare`` and ``~/calibrate_span`` (std_srvs/Trigger). Health on ``/diagnostics`` at 1 Hz.
+
+Neither a clipping code nor a frozen cell (``frozen_samples`` identical counts in a row, which a
+noisy HX711 never gives) is a force: nothing goes out on ``~/force`` while either lasts, so a
+force loop fed by this cell goes stale and zeroes its motor, and diagnostics say ERROR.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from std_srvs.srv import Trigger
 
 from softgrip_ros import conversions
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.hx711 import (
     FilterSettings,
     ForceConverter,
@@ -38,9 +43,11 @@ from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.nodes._common import (
+    DIAGNOSTICS_CHECK,
     LATCHED,
     MAX_COLLECTION_WAIT,
     Declarer,
+    DiagnosticsGate,
     SampleHandover,
     run_node,
 )
@@ -77,12 +84,15 @@ class LoadCellNode(Node):
                                                 qos_profile_sensor_data)
         self._raw_pub = self.create_publisher(Vector3Stamped, '~/raw', qos_profile_sensor_data)
         self._calibration_pub = self.create_publisher(String, '~/calibration', LATCHED)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics_pub = DiagnosticsGate(
+            self.create_publisher(DiagnosticArray, '/diagnostics', 10))
         self._publish_calibration()
 
         self.published = 0
         self.saturated_samples = 0
         self._last_saturated: float | None = None
+        self.frozen = FrozenDetector(p['frozen_samples'])
+        self.frozen_samples = 0
         self._last_sample_monotonic: float | None = None
         self._last_stamp_ns: int | None = None
         self._handover = SampleHandover()
@@ -104,11 +114,11 @@ class LoadCellNode(Node):
         # Their own callback group, so that a multi-threaded executor (a user's own, in a
         # process of several nodes) can run diagnostics while a tare or span waits.
         group = MutuallyExclusiveCallbackGroup()
-        self._services = [
+        self._own_services = [
             self.create_service(Trigger, '~/tare', self._tare, callback_group=group),
             self.create_service(Trigger, '~/calibrate_span', self._span, callback_group=group)]
         self.add_post_set_parameters_callback(self._apply)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(DIAGNOSTICS_CHECK, self._publish_diagnostics)
         self.get_logger().info(
             f'load cell on {self.port} channel {p["channel"]} ({p["protocol"]}, '
             f'{p["rate"]:g} samples/s): force along {"+" if p["sign"] > 0 else "-"}'
@@ -154,6 +164,9 @@ class LoadCellNode(Node):
                                        '(0 off)', 0.0, 40.0, **fixed),
             'stale_timeout': d.number('stale_timeout', 0.5, 'no sample for this long: STALE, s',
                                       0.05, 30.0),
+            'frozen_samples': d.integer('frozen_samples', 40, 'identical counts in a row that '
+                                        'mark a frozen cell: no force then (0: never)', 0,
+                                        100000, **fixed),
             'tare_samples': d.integer('tare_samples', 80, 'samples averaged by a tare', 5,
                                       2000),
             'span_samples': d.integer('span_samples', 80, 'samples averaged by a span', 5,
@@ -307,6 +320,13 @@ class LoadCellNode(Node):
             raw.vector.z = 1.0 if is_saturated else 0.0
             self._raw_pub.publish(raw)
             self._last_sample_monotonic = time.monotonic()
+            if self.frozen.update(count):
+                self.frozen_samples += 1
+                self.get_logger().error(f'load cell frozen: {self.frozen.repeats} identical '
+                                        'counts in a row; no force published',
+                                        throttle_duration_sec=5.0)
+                self.converter.reset()
+                continue
             if is_saturated:
                 # A clipping code is not a force: nothing goes out on ~/force, and the filters
                 # start again after it.
@@ -336,7 +356,7 @@ class LoadCellNode(Node):
             'port': self.port, 'link': self.link.state.value,
             'rate_hz': round(self.measured_rate, 1), 'published': self.published,
             'sample_age_s': 'never' if age is None else round(age, 3),
-            'saturated_samples': self.saturated_samples,
+            'saturated_samples': self.saturated_samples, 'frozen_samples': self.frozen_samples,
             'calibration': self.calibration_state, 'offset_counts': self.calibration.offset,
             'scale_counts_per_n': self.calibration.scale,
             'filter_delay_s': round(self.filters.delay, 4),
@@ -356,6 +376,10 @@ class LoadCellNode(Node):
             text = f'frame handling failed: {self._last_internal_error}'
         elif self.link.state is LinkState.DISCONNECTED:
             level, text = DiagnosticStatus.ERROR, f'disconnected: {self.link.stats.last_error}'
+        elif self.frozen.frozen and age is not None and age <= self._p['stale_timeout']:
+            level = DiagnosticStatus.ERROR
+            text = (f'readings frozen: {self.frozen.repeats} identical counts in a row; '
+                    'no force published')
         elif self._last_saturated is not None and now - self._last_saturated < SATURATION_HOLD:
             level, text = DiagnosticStatus.ERROR, 'saturated: the HX711 reads full scale'
         elif age is None or age > self._p['stale_timeout']:

@@ -193,3 +193,7 @@ def main(args: list[str] | None = None) -> None:
     rclpy.try_shutdown(context=context)
     print(f'recorder: {sum(writer.counts().values())} messages on {len(writer.topics)} topics '
           f'in {output}')
+
+
+if __name__ == '__main__':
+    main()

@@ -49,7 +49,13 @@ from softgrip_ros.model.estimator import (
     rig_with_overrides,
 )
 from softgrip_ros.model.rig import RigDescription, load_rig
-from softgrip_ros.nodes._common import LATCHED, Declarer, run_node
+from softgrip_ros.nodes._common import (
+    DIAGNOSTICS_CHECK,
+    LATCHED,
+    Declarer,
+    DiagnosticsGate,
+    run_node,
+)
 from softgrip_ros.resources import config_file
 
 AXES = ('x', 'y', 'z')
@@ -95,7 +101,8 @@ class StiffnessEstimatorNode(Node):
                                                     '~/grasp_stiffness', LATCHED)
         self._condition_pub = self.create_publisher(Float64, '~/condition', LATCHED)
         self._reference_pub = self.create_publisher(PoseStamped, '~/reference', LATCHED)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics_pub = DiagnosticsGate(
+            self.create_publisher(DiagnosticArray, '/diagnostics', 10))
         # The streams go out as CDR bytes packed here (conversions.StampedDoubles): rclpy's
         # own conversion of a message costs more than the model's whole update.
         self._pose_out = conversions.StampedDoubles(reference_frame, 7)
@@ -149,7 +156,7 @@ class StiffnessEstimatorNode(Node):
         self.create_service(Trigger, '~/capture_reference', self._capture_service)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(DIAGNOSTICS_CHECK, self._publish_diagnostics)
         self._inputs_thread.start()
         self.get_logger().info(
             f'stiffness estimator on {self.rig_file}: grasp from {self._topic("grasp_force")} '

@@ -558,3 +558,7 @@ def main(args: list[str] | None = None) -> None:
 
     raise SystemExit(cli_main(['trial', 'run', *strip_ros_args(
         sys.argv[1:] if args is None else args)]))
+
+
+if __name__ == '__main__':
+    main()

@@ -125,14 +125,30 @@ class FakeSuite:
                                                               if n != 'fake_rig']
         for node in order:
             entry = NodeProcess(node, self._argv(node), self.log_dir / f'{node}.log')
-            with open(entry.log, 'w') as log:
-                entry.process = subprocess.Popen(
-                    entry.argv, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
-                    start_new_session=self.new_session,
-                    preexec_fn=_terminate_with_parent if self.new_session else None)
+            self._launch(entry, 'w')
             self.processes[node] = entry
             if node == 'fake_rig':
                 self._wait_for_ports(timeout)
+
+    def _launch(self, entry: NodeProcess, mode: str) -> None:
+        with open(entry.log, mode) as log:
+            entry.process = subprocess.Popen(
+                entry.argv, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ),
+                start_new_session=self.new_session,
+                preexec_fn=_terminate_with_parent if self.new_session else None)
+
+    def kill(self, node: str) -> int:
+        """SIGKILL one node, as a crash would end it; return its exit code."""
+        process = self.processes[node].process
+        process.kill()
+        return process.wait(timeout=10)
+
+    def restart(self, node: str) -> None:
+        """Start a node that has exited again, with the same arguments (its log goes on)."""
+        entry = self.processes[node]
+        if entry.running():
+            raise SoftgripError(f'{node} is still running')
+        self._launch(entry, 'a')
 
     def _wait_for_ports(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout

@@ -1,9 +1,9 @@
-"""The shell's shared pieces: the sample handover between a reader thread and a service."""
+"""The shell's shared pieces: the sample handover, and the diagnostics gate."""
 
 from __future__ import annotations
 
 from softgrip_ros.devices.hx711 import SteadyCollector
-from softgrip_ros.nodes._common import SampleHandover
+from softgrip_ros.nodes._common import DiagnosticsGate, SampleHandover
 
 
 def test_samples_go_to_the_current_collection_only():
@@ -27,3 +27,34 @@ def test_a_cancelled_collection_is_not_completed_later():
     for _ in range(10):
         handover.offer(1)
     assert not gave_up.done.is_set() and not handover.active
+
+
+def test_diagnostics_go_out_at_once_on_a_level_change_and_else_once_a_period():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.sent: list[DiagnosticArray] = []
+
+        def publish(self, message: DiagnosticArray) -> None:
+            self.sent.append(message)
+
+    now = [0.0]
+    publisher = Recorder()
+    gate = DiagnosticsGate(publisher, period=1.0, clock=lambda: now[0])
+
+    def status(level: bytes, message: str = 'streaming') -> DiagnosticArray:
+        return DiagnosticArray(status=[DiagnosticStatus(name='n', level=level, message=message)])
+
+    assert gate.publish(status(DiagnosticStatus.OK))            # the first: out
+    for t in (0.2, 0.4, 0.6, 0.8):
+        now[0] = t
+        assert not gate.publish(status(DiagnosticStatus.OK, f'{t}'))  # same level: waits
+    now[0] = 0.9
+    assert gate.publish(status(DiagnosticStatus.ERROR))         # a new level: at once
+    now[0] = 1.1
+    assert not gate.publish(status(DiagnosticStatus.ERROR))
+    now[0] = 2.0
+    assert gate.publish(status(DiagnosticStatus.ERROR))         # the period's beat
+    assert [m.status[0].level for m in publisher.sent] == [
+        DiagnosticStatus.OK, DiagnosticStatus.ERROR, DiagnosticStatus.ERROR]

@@ -218,6 +218,27 @@ def test_saturation_unplug_garbage_and_crc_errors_give_diagnostics_and_recovery(
     assert np.isfinite(forces).all() and np.abs(forces).max() < 0.1
 
 
+def test_a_frozen_cell_publishes_no_force_says_error_and_recovers(fake, cells):
+    rig, _ = fake
+    cell = cells('grasp_load_cell', port_params(rig, 'load_cell_grasp', offset=-35000.0,
+                                                scale=20000.0, stale_timeout=0.3))
+    assert wait_for(lambda: len(cell.forces) > 20)
+    with rig.lock:
+        rig.load_cell_boards[0].stuck = True   # the board resends one count, freshly stamped
+    assert wait_for(lambda: cell.status() is not None
+                    and cell.status().message.startswith('readings frozen'))
+    assert cell.status().level == b'\x02'
+    count = len(cell.forces)
+    time.sleep(0.5)
+    assert len(cell.forces) == count   # fresh frames, but no force from them
+    assert cell.raw[-1].vector.x == cell.raw[-2].vector.x
+    with rig.lock:
+        rig.load_cell_boards[0].stuck = False
+    assert wait_for(lambda: len(cell.forces) > count + 20)
+    assert wait_for(lambda: cell.status().message == 'streaming')
+    assert int(cell.value('frozen_samples')) > 0
+
+
 @pytest.mark.parametrize('params, message', [
     ({'rate': 50.0}, 'rate must be 10 or 80'),
     ({'axis': 'w'}, 'axis must be one of x, y, z'),

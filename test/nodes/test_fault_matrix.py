@@ -1,0 +1,428 @@
+"""The fault-injection matrix: each fault the fake rig offers, one by one, on the whole suite.
+
+The suite runs as users start it (one process per node, the estimator included) with a
+recorder writing a bag throughout. Before each row both force loops are enabled and driving
+(a 10 N grasp, 2 N of F1). Then the row's fault is injected and, for every row:
+
+- the right node reports the right /diagnostics level, stamped within 1 s of the injection;
+- where the fault is on a force path (its load cell or its motor), that loop's command is zero
+  and its motor's force on the fake rig's side of the pty decays to nothing, while the fault
+  lasts; elsewhere, both loops keep driving;
+- after the fault is cleared, the node reports OK again and the loops can be enabled and drive;
+- no node crashed or hung: every one is alive and still publishing its diagnostics.
+
+At the end the recorder stops on SIGINT and its bag is complete and readable, with every row's
+fault level in its /diagnostics. Each row names the promise of ../shared/GUIDE.md ("Promises
+that software which moves motors must keep") that it checks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import pytest
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+from suite_watch import SHORT, softgrip
+from waiting import wait_for
+import yaml
+
+from softgrip_ros.trials.bag import bag_counts, read_bag, typestore
+from softgrip_ros.trials.suite import FakeSuite
+
+NODES = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
+         'grasp_force_controller', 'push_force_controller', 'stiffness_estimator')
+CONTROLLERS = {'grasp': 'grasp_force_controller', 'push': 'push_force_controller'}
+SETPOINTS = {'grasp': 10.0, 'push': 2.0}
+MOTOR_INDEX = {'grasp': 0, 'push': 1}
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+STATUS = {
+    'imu': 'softgrip imu_driver',
+    'grasp_cell': 'softgrip load_cell grasp_load_cell',
+    'push_cell': 'softgrip load_cell push_load_cell',
+    'grasp': 'softgrip force_controller grasp_force_controller',
+    'push': 'softgrip force_controller push_force_controller',
+    'estimator': 'softgrip stiffness_estimator stiffness_estimator',
+}
+REACTION = 1.0   # s: the issue's deadline for the right level, on the status's own stamp
+
+
+@dataclass
+class Seen:
+    """One /diagnostics status as received."""
+
+    level: int
+    message: str
+    values: dict[str, str]
+    stamp: float      # the publishing node's stamp (s since the epoch)
+    received: float   # time.time() here
+
+
+class Probe:
+    """The test's own node: diagnostics, motors, setpoints, enables, fault services."""
+
+    def __init__(self, context) -> None:
+        self.node = rclpy.create_node('fault_probe', context=context)
+        n = self.node
+        self.lock = threading.Lock()
+        self.history: list[tuple[str, Seen]] = []
+        self.latest: dict[str, Seen] = {}
+        self.motors: JointState | None = None
+        self.commands: dict[str, float] = {}
+        n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 200)
+        n.create_subscription(JointState, '/fake_rig/truth/motors', self._on_motors, 10)
+        for key, name in CONTROLLERS.items():
+            n.create_subscription(JointState, f'/{name}/state',
+                                  lambda m, k=key: self._on_state(k, m), qos_profile_sensor_data)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.setpoints = {k: n.create_publisher(Float64, f'/{c}/setpoint', reliable)
+                          for k, c in CONTROLLERS.items()}
+        self.enables = {k: n.create_client(SetBool, f'/{c}/enable')
+                        for k, c in CONTROLLERS.items()}
+        self.triggers: dict[str, object] = {}
+        self.rig_parameters = n.create_client(SetParameters, '/fake_rig/set_parameters')
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(n)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_diagnostics(self, message: DiagnosticArray) -> None:
+        now = time.time()
+        stamp = message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+        with self.lock:
+            for s in message.status:
+                seen = Seen(s.level[0] if isinstance(s.level, bytes) else int(s.level),
+                            s.message, {kv.key: kv.value for kv in s.values}, stamp, now)
+                self.latest[s.name] = seen
+                self.history.append((s.name, seen))
+
+    def _on_motors(self, message: JointState) -> None:
+        self.motors = message
+
+    def _on_state(self, key: str, message: JointState) -> None:
+        self.commands[key] = message.position[message.name.index('command')]
+
+    # Reading ----------------------------------------------------------------------------------
+
+    def since(self, name: str, start: float) -> list[Seen]:
+        """Return the statuses of ``name`` received after ``start`` (time.time())."""
+        with self.lock:
+            return [s for n, s in self.history if n == name and s.received >= start]
+
+    def first_level(self, name: str, levels: tuple[int, ...], start: float,
+                    timeout: float = 10.0) -> Seen | None:
+        """Wait for a status of ``name`` at one of ``levels``, after ``start``; return it."""
+        found: list[Seen] = []
+
+        def look() -> bool:
+            found[:] = [s for s in self.since(name, start) if s.level in levels]
+            return bool(found)
+        wait_for(look, timeout)
+        return found[0] if found else None
+
+    def force(self, key: str) -> float:
+        """Return the fake rig's motor force (N) for a loop, or inf before any."""
+        motors = self.motors
+        return float('inf') if motors is None else abs(motors.effort[MOTOR_INDEX[key]])
+
+    # Acting -------------------------------------------------------------------------------------
+
+    def call(self, client, request, timeout: float = 10.0):
+        """Call a service; return its response or None."""
+        if not client.wait_for_service(timeout_sec=timeout):
+            return None
+        future = client.call_async(request)
+        wait_for(future.done, timeout)
+        return future.result() if future.done() else None
+
+    def trigger(self, service: str) -> bool:
+        """Call a std_srvs/Trigger service of the fake rig; return its success."""
+        if service not in self.triggers:
+            self.triggers[service] = self.node.create_client(Trigger, f'/fake_rig/{service}')
+        response = self.call(self.triggers[service], Trigger.Request())
+        return bool(response and response.success)
+
+    def rig_fault(self, name: str, on: bool) -> None:
+        """Set one of the fake rig's fault parameters."""
+        request = SetParameters.Request(
+            parameters=[Parameter(f'fault.{name}', value=on).to_parameter_msg()])
+        response = self.call(self.rig_parameters, request)
+        assert response is not None and response.results[0].successful, (name, response)
+
+    def drive(self) -> None:
+        """Enable both loops at their setpoints and wait until both motors push."""
+        for key in CONTROLLERS:
+            self.setpoints[key].publish(Float64(data=SETPOINTS[key]))
+
+        def enabled() -> bool:
+            for key in CONTROLLERS:
+                if self.force(key) < 0.5:
+                    self.setpoints[key].publish(Float64(data=SETPOINTS[key]))
+                    self.call(self.enables[key], SetBool.Request(data=True), 5.0)
+            return all(0.5 <= self.force(k) < 1e6 for k in CONTROLLERS)
+        assert wait_for(enabled, 30), (self.motors, self.latest.get(STATUS['grasp']))
+
+    def disable(self) -> None:
+        """Zero both setpoints and disable both loops."""
+        for key in CONTROLLERS:
+            self.setpoints[key].publish(Float64(data=0.0))
+            self.call(self.enables[key], SetBool.Request(data=False), 5.0)
+
+    def close(self) -> None:
+        """Stop spinning and destroy the node."""
+        self.executor.shutdown()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+
+
+@dataclass
+class Rig:
+    """What a row acts on."""
+
+    suite: FakeSuite
+    probe: Probe
+    root: Path
+    recorder: subprocess.Popen
+
+
+@dataclass(frozen=True)
+class Row:
+    """One fault: how to inject and clear it, and what must follow."""
+
+    id: str
+    promise: str                        # the GUIDE.md promise it checks
+    inject: Callable[[Rig], None]
+    clear: Callable[[Rig], None]
+    status: str                         # key of STATUS
+    levels: tuple[int, ...]             # what that status must say while the fault lasts
+    zeroed: tuple[str, ...] = ()        # the loops whose force path the fault breaks
+    counter: str = ''                   # a counter in the status's values that must grow
+    settle: float = 0.0                 # s the fault lasts before it is cleared, at least
+    #: The status's node is gone (killed): it must fall silent, then come back disabled.
+    silent: bool = False
+
+
+def unplug(port: str) -> Callable[[Rig], None]:
+    return lambda rig: rig.probe.rig_fault(f'{port}_unplugged', True)
+
+
+def replug(port: str) -> Callable[[Rig], None]:
+    return lambda rig: rig.probe.rig_fault(f'{port}_unplugged', False)
+
+
+def fault(name: str, on: bool) -> Callable[[Rig], None]:
+    return lambda rig: rig.probe.rig_fault(name, on)
+
+
+def service(name: str, times: int = 1) -> Callable[[Rig], None]:
+    def inject(rig: Rig) -> None:
+        for _ in range(times):
+            assert rig.probe.trigger(name), name
+    return inject
+
+
+def nothing(_rig: Rig) -> None:
+    """Clear a fault that clears itself (a burst, a garbled frame)."""
+
+
+def kill(node: str) -> Callable[[Rig], None]:
+    return lambda rig: rig.suite.kill(node)
+
+
+def restart(node: str) -> Callable[[Rig], None]:
+    return lambda rig: rig.suite.restart(node)
+
+
+P1 = 'promise 1: stale load-cell data -> motor command exactly zero'
+P2 = 'promise 2: after a fault, zero until an explicit re-arm, then a ramp from zero'
+P3 = 'promise 3: NaN or inf never reaches a motor'
+P5 = 'promise 5: a killed controller -> the driver firmware zeroes the motor on its timeout'
+P6 = 'promise 6: unplugging never crashes or hangs a node; ERROR, reopen with backoff'
+P7 = 'promise 7: corrupt or partial frames are dropped and counted, never values'
+P8 = 'promise 8: I2C errors get bounded retries, then stale; no endless error loop'
+
+ROWS = [
+    Row('unplug grasp load cell', P6 + '; ' + P1, unplug('load_cell_grasp'),
+        replug('load_cell_grasp'), 'grasp_cell', (ERROR,), zeroed=('grasp',)),
+    Row('unplug push load cell', P6 + '; ' + P1, unplug('load_cell_push'),
+        replug('load_cell_push'), 'push_cell', (ERROR,), zeroed=('push',)),
+    Row('unplug grasp motor driver', P6, unplug('motor_grasp'), replug('motor_grasp'),
+        'grasp', (ERROR,), zeroed=('grasp',)),
+    Row('unplug push motor driver', P6, unplug('motor_push'), replug('motor_push'),
+        'push', (ERROR,), zeroed=('push',)),
+    Row('unplug IMU', P6, unplug('imu'), replug('imu'), 'imu', (ERROR,)),
+    Row('garbage bytes on the grasp load cell', P7, service('load_cell_grasp/inject_garbage', 3),
+        nothing, 'grasp_cell', (OK,), counter='garbage_bytes'),
+    Row('CRC errors on the IMU', P7, service('imu/corrupt_crc', 3), nothing, 'imu', (OK,),
+        counter='bad_crc'),
+    Row('CRC errors on the push motor acks', P7, service('motor_push/corrupt_crc', 3), nothing,
+        'push', (OK,), counter='bad_crc'),
+    Row('non-finite motor ack', P3 + '; ' + P7, service('motor_grasp/non_finite_ack', 2),
+        nothing, 'grasp', (OK,), counter='bad_value'),
+    Row('stuck grasp load cell', P1, fault('load_cell_grasp_stuck', True),
+        fault('load_cell_grasp_stuck', False), 'grasp_cell', (ERROR,), zeroed=('grasp',),
+        settle=1.0),
+    Row('saturated push load cell', P1, fault('load_cell_push_saturated', True),
+        fault('load_cell_push_saturated', False), 'push_cell', (ERROR,), zeroed=('push',)),
+    Row('stuck IMU', 'GUIDE: diagnostics report stale data', fault('imu_stuck', True),
+        fault('imu_stuck', False), 'imu', (WARN,), settle=0.5),
+    Row('I2C EIO burst on the IMU', P8, service('imu/i2c_eio_burst'), nothing, 'imu', (OK,),
+        counter='device_errors'),
+    Row('grasp load cell killed and restarted', P1 + '; ' + P2, kill('grasp_load_cell'),
+        restart('grasp_load_cell'), 'grasp', (ERROR,), zeroed=('grasp',)),
+    Row('grasp controller killed and restarted', P5 + '; ' + P2, kill('grasp_force_controller'),
+        restart('grasp_force_controller'), 'grasp', (), zeroed=('grasp',), silent=True),
+]
+
+
+@pytest.fixture(scope='module')
+def rig(tmp_path_factory):
+    """Start the suite, a recorder and the probe; stop all, the recorder's bag checked."""
+    root = tmp_path_factory.mktemp('faults')
+    suite = FakeSuite(root / 'run', root / 'logs', nodes=NODES)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    probe = recorder = None
+    try:
+        suite.start()
+        recorder = subprocess.Popen(
+            [sys.executable, '-m', 'softgrip_ros.nodes.recorder', '--ros-args',
+             '-p', f'output:={root / "bag"}', '-p', 'segment_seconds:=2.0'],
+            stdout=open(root / 'recorder.log', 'w'), stderr=subprocess.STDOUT,
+            env=dict(os.environ))
+        probe = Probe(context)
+        # Every node answers `ros2 param` (a node that overwrote rclpy's own list of its
+        # services once lost its parameter services).
+        for node in NODES:
+            client = probe.node.create_client(SetParameters, f'/{node}/set_parameters')
+            assert client.wait_for_service(timeout_sec=20.0), f'{node}: no parameter services'
+        # The IMU's start-up calibration, then every node reporting.
+        assert wait_for(lambda: probe.latest.get(STATUS['imu']) is not None
+                        and probe.latest[STATUS['imu']].level == OK, 60), probe.latest
+        yield Rig(suite, probe, root, recorder)
+    finally:
+        if probe is not None:
+            probe.disable()
+            probe.close()
+        rclpy.shutdown(context=context)
+        if recorder is not None and recorder.poll() is None:
+            recorder.send_signal(signal.SIGINT)
+            recorder.wait(timeout=30)
+        suite.stop()
+
+
+@pytest.mark.parametrize('row', ROWS, ids=[r.id for r in ROWS])
+def test_fault(rig, row):
+    probe, suite = rig.probe, rig.suite
+    name = STATUS[row.status]
+    probe.drive()
+    before = probe.latest.get(name)
+    start = time.time()
+    row.inject(rig)
+
+    # The right level, stamped within REACTION of the injection.
+    if row.silent:
+        time.sleep(1.5)
+        assert probe.since(name, start + 0.5) == [], (row.id, 'still reporting')
+    else:
+        seen = probe.first_level(name, row.levels, start)
+        assert seen is not None, (row.id, probe.since(name, start)[-3:])
+        if row.levels != (OK,):
+            assert seen.stamp - start <= REACTION, (row.id, seen.stamp - start, seen.message)
+    if row.counter:
+        assert wait_for(lambda: int(probe.latest[name].values.get(row.counter, 0))
+                        > int(before.values.get(row.counter, 0)), 5), (
+            row.id, row.counter, probe.latest[name].values)
+
+    # Zero where the force path is broken; elsewhere the loops go on driving.
+    for key in row.zeroed:
+        assert wait_for(lambda k=key: probe.force(k) < 1e-6, 2), (row.id, key, probe.motors)
+        if not row.silent:   # (a killed loop publishes nothing: its driver zeroed the motor)
+            assert probe.commands.get(key) == 0.0, (row.id, key, probe.commands)
+    time.sleep(row.settle)
+    for key in row.zeroed:
+        assert probe.force(key) < 1e-6, (row.id, key, 'moved while faulty')
+    for key in set(CONTROLLERS) - set(row.zeroed):
+        assert probe.force(key) > 0.5, (row.id, key, 'stopped by a fault not on its path')
+
+    # Cleared: the loops drive again after an explicit re-enable (promise 2: a tripped loop
+    # stays at zero until then), and the node reports OK.
+    row.clear(rig)
+    restarted = time.time()
+    if row.silent:
+        back = probe.first_level(name, (OK,), restarted, 30)
+        assert back is not None and back.message == 'disabled', (row.id, back)
+        time.sleep(0.5)
+        assert probe.force('grasp') < 1e-6   # a restarted loop never runs by itself
+    for key in row.zeroed:
+        time.sleep(0.5)
+        assert probe.force(key) < 1e-6, (row.id, key, 'moved before it was re-enabled')
+    probe.drive()
+    assert probe.first_level(name, (OK,), restarted, 30) is not None, (
+        row.id, probe.since(name, restarted)[-3:])
+
+    # No node crashed or hung: alive, and each still reports.
+    assert suite.dead() == [], (row.id, {n: suite.tail(n) for n in suite.dead()})
+    now = time.time()
+    for status in STATUS.values():
+        assert wait_for(lambda s=status: probe.since(s, now), 5), (row.id, status, 'silent')
+
+
+def test_an_interrupted_trial_leaves_zero_commands_and_a_complete_bag(rig):
+    probe = rig.probe
+    probe.disable()
+    protocol = rig.root / 'short.yaml'
+    protocol.write_text(yaml.safe_dump(SHORT))
+    out = rig.root / 'interrupted'
+    run = softgrip('trial', 'run', str(protocol), '--out', str(out), '--assume-fitted',
+                   '--segment-seconds', '0.5')
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(run.stderr), daemon=True).start()
+    assert wait_for(lambda: any('hold F1 = 2' in line for line in lines), 120), lines
+    assert wait_for(lambda: probe.force('push') > 1.0, 10)
+    run.send_signal(signal.SIGINT)
+    assert run.wait(timeout=60) == 130, lines
+    assert wait_for(lambda: max(probe.force(k) for k in CONTROLLERS) < 1e-6, 5), probe.motors
+    counts = bag_counts(out / 'bag')
+    assert counts['/softgrip/trial/event'][1] > 0 and counts['/imu/data'][1] > 100
+
+
+def test_the_recorded_bag_is_complete_and_holds_every_fault(rig):
+    """Runs last: stops the recorder as a user would and reads its bag."""
+    recorder_bag = rig.root / 'bag'
+    assert rig.recorder.poll() is None, (rig.root / 'recorder.log').read_text()
+    rig.recorder.send_signal(signal.SIGINT)
+    assert rig.recorder.wait(timeout=30) == 0, (rig.root / 'recorder.log').read_text()
+    assert not list(recorder_bag.glob('.segment-*'))
+    info = yaml.safe_load((recorder_bag / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']
+    assert sorted(info['relative_file_paths']) == sorted(
+        p.name for p in recorder_bag.glob('*.mcap'))
+    store, reader = typestore(), read_bag(recorder_bag)
+    levels: dict[str, set[int]] = {}
+    try:
+        for connection, _, raw in reader.messages(
+                [c for c in reader.connections if c.topic == '/diagnostics']):
+            for status in store.deserialize_cdr(raw, connection.msgtype).status:
+                levels.setdefault(status.name, set()).add(int(status.level))
+    finally:
+        reader.close()
+    for row in ROWS:
+        assert set(row.levels) <= levels[STATUS[row.status]], (row.id, levels)
+    assert ERROR in levels[STATUS['grasp']] and ERROR in levels[STATUS['imu']]
+
