@@ -6,7 +6,8 @@ VENV := .venv
 STAMP := $(VENV)/.softgrip-installed
 BIN := $(VENV)/bin
 
-.PHONY: all venv demo test lint pytest bench build clean
+.PHONY: all venv demo test lint pytest bench soak build clean
+MINUTES ?= 30
 
 all: test
 
@@ -28,6 +29,10 @@ test: lint pytest
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
+
+# Not part of `make test`: trials in a loop with random faults, then what grew (MINUTES=30).
+soak: $(STAMP)
+	$(BIN)/python bench/soak.py --minutes $(MINUTES)
 
 # A colcon build into build/, install/ and log/, as on a machine with ROS 2 installed.
 build: $(STAMP)

@@ -57,6 +57,12 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # rclpy's signal handler shut the context down while the executor was building its
+        # wait set: rcl says "context is not valid" instead of ExternalShutdownException.
+        # That is the shutdown asked for, not an error; anything else still is.
+        if node is None or node.context.ok():
+            raise
     except (SoftgripError, ParameterException) as exc:
         # ParameterException: an override rclpy refused where a node declares without
         # Declarer's translation; the user's mistake all the same.

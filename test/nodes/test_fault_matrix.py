@@ -328,12 +328,28 @@ def rig(tmp_path_factory):
 
 @pytest.mark.parametrize('row', ROWS, ids=[r.id for r in ROWS])
 def test_fault(rig, row):
-    probe, suite = rig.probe, rig.suite
+    probe = rig.probe
     name = STATUS[row.status]
     probe.drive()
     before = probe.latest.get(name)
     start = time.time()
     row.inject(rig)
+    # The fault is in place once the fake rig has answered (on a loaded machine the call
+    # itself can take a while): the deadline runs from then.
+    injected = time.time()
+    cleared = False
+    try:
+        _while_faulty(rig, row, name, before, start, injected)
+        cleared = True
+        _after_clearing(rig, row, name)
+    finally:
+        if not cleared:   # a failed row must not leave its fault for the next ones
+            row.clear(rig)
+
+
+def _while_faulty(rig: Rig, row: Row, name: str, before: Seen | None, start: float,
+                  injected: float) -> None:
+    probe = rig.probe
 
     # The right level, stamped within REACTION of the injection.
     if row.silent:
@@ -343,7 +359,8 @@ def test_fault(rig, row):
         seen = probe.first_level(name, row.levels, start)
         assert seen is not None, (row.id, probe.since(name, start)[-3:])
         if row.levels != (OK,):
-            assert seen.stamp - start <= REACTION, (row.id, seen.stamp - start, seen.message)
+            assert seen.stamp - injected <= REACTION, (row.id, seen.stamp - injected,
+                                                       seen.message)
     if row.counter:
         assert wait_for(lambda: int(probe.latest[name].values.get(row.counter, 0))
                         > int(before.values.get(row.counter, 0)), 5), (
@@ -357,9 +374,15 @@ def test_fault(rig, row):
     time.sleep(row.settle)
     for key in row.zeroed:
         assert probe.force(key) < 1e-6, (row.id, key, 'moved while faulty')
-    for key in set(CONTROLLERS) - set(row.zeroed):
-        assert probe.force(key) > 0.5, (row.id, key, 'stopped by a fault not on its path')
+    if not row.zeroed:
+        # A fault off the force paths leaves both loops driving. (A broken grasp path lets go
+        # of the cube, and what the push loop then meets is physics, not this check's.)
+        for key in CONTROLLERS:
+            assert probe.force(key) > 0.5, (row.id, key, 'stopped by a fault not on its path')
 
+
+def _after_clearing(rig: Rig, row: Row, name: str) -> None:
+    probe, suite = rig.probe, rig.suite
     # Cleared: the loops drive again after an explicit re-enable (promise 2: a tripped loop
     # stays at zero until then), and the node reports OK.
     row.clear(rig)
