@@ -57,11 +57,11 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RuntimeError:
+    except RuntimeError as exc:
         # rclpy's signal handler shut the context down while the executor was building its
         # wait set: rcl says "context is not valid" instead of ExternalShutdownException.
         # That is the shutdown asked for, not an error; anything else still is.
-        if node is None or node.context.ok():
+        if node is None or node.context.ok() or 'context is not valid' not in str(exc):
             raise
     except (SoftgripError, ParameterException) as exc:
         # ParameterException: an override rclpy refused where a node declares without
@@ -140,14 +140,17 @@ class Declarer:
 #: How often a node looks at its own health (s); it publishes /diagnostics once a second, and
 #: at once when a level changes (DiagnosticsGate).
 DIAGNOSTICS_CHECK = 0.2
+#: s over which the nodes' diagnostics measure their rates.
+RATE_WINDOW = 1.0
 
 
 class DiagnosticsGate:
     """A /diagnostics publisher that says a change of level at once, and the rest at 1 Hz.
 
     Nodes check their health every :data:`DIAGNOSTICS_CHECK` and hand every result here: it
-    goes out when a status's level differs from the last one sent (an unplugged port shows
-    within a fraction of a second, not at the next whole second), or when ``period`` has passed.
+    goes out when a status's level or message differs from the last one sent (an unplugged
+    port shows within a fraction of a second, not at the next whole second, and a one-check
+    report such as a failed frame is never lost), or when ``period`` has passed.
     """
 
     def __init__(self, publisher: Any, period: float = 1.0, clock=time.monotonic) -> None:
@@ -159,7 +162,7 @@ class DiagnosticsGate:
 
     def publish(self, message: Any) -> bool:
         """Publish ``message`` (a DiagnosticArray) if due; return whether it was."""
-        levels = tuple((s.name, bytes(s.level)) for s in message.status)
+        levels = tuple((s.name, bytes(s.level), s.message) for s in message.status)
         now = self._clock()
         if levels == self._last and now - self._sent < self._period:
             return False

@@ -45,6 +45,7 @@ from softgrip_ros.nodes._common import (
     DIAGNOSTICS_CHECK,
     LATCHED,
     MAX_COLLECTION_WAIT,
+    RATE_WINDOW,
     Declarer,
     DiagnosticsGate,
     SampleHandover,
@@ -514,8 +515,9 @@ class ImuDriverNode(Node):
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
         start, count = self._window_start
-        self.measured_rate = (self.published - count) / max(now - start, 1e-9)
-        self._window_start = (now, self.published)
+        if now - start >= RATE_WINDOW:   # over a whole second, however often health is checked
+            self.measured_rate = (self.published - count) / (now - start)
+            self._window_start = (now, self.published)
         values: dict[str, object] = {
             'transport': self._p['transport'], 'link': self.link.state.value,
             'configured_rate_hz': self.config.rate, 'rate_hz': round(self.measured_rate, 1),

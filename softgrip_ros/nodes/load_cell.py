@@ -46,6 +46,7 @@ from softgrip_ros.nodes._common import (
     DIAGNOSTICS_CHECK,
     LATCHED,
     MAX_COLLECTION_WAIT,
+    RATE_WINDOW,
     Declarer,
     DiagnosticsGate,
     SampleHandover,
@@ -320,7 +321,8 @@ class LoadCellNode(Node):
             raw.vector.z = 1.0 if is_saturated else 0.0
             self._raw_pub.publish(raw)
             self._last_sample_monotonic = time.monotonic()
-            if self.frozen.update(count):
+            # A clipping code repeats exactly: it is saturation (below), not a frozen cell.
+            if not is_saturated and self.frozen.update(count):
                 self.frozen_samples += 1
                 self.get_logger().error(f'load cell frozen: {self.frozen.repeats} identical '
                                         'counts in a row; no force published',
@@ -347,8 +349,9 @@ class LoadCellNode(Node):
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
         start, count = self._window_start
-        self.measured_rate = (self.published - count) / max(now - start, 1e-9)
-        self._window_start = (now, self.published)
+        if now - start >= RATE_WINDOW:   # over a whole second, however often health is checked
+            self.measured_rate = (self.published - count) / (now - start)
+            self._window_start = (now, self.published)
         stats = self._reader.parser.stats
         age = (None if self._last_sample_monotonic is None
                else now - self._last_sample_monotonic)
@@ -378,8 +381,9 @@ class LoadCellNode(Node):
             level, text = DiagnosticStatus.ERROR, f'disconnected: {self.link.stats.last_error}'
         elif self.frozen.frozen and age is not None and age <= self._p['stale_timeout']:
             level = DiagnosticStatus.ERROR
-            text = (f'readings frozen: {self.frozen.repeats} identical counts in a row; '
-                    'no force published')
+            # (The run's length is in the values: a message that changed at every check
+            # would be sent at every check.)
+            text = 'readings frozen: identical counts in a row; no force published'
         elif self._last_saturated is not None and now - self._last_saturated < SATURATION_HOLD:
             level, text = DiagnosticStatus.ERROR, 'saturated: the HX711 reads full scale'
         elif age is None or age > self._p['stale_timeout']:

@@ -52,6 +52,7 @@ from softgrip_ros.model.rig import RigDescription, load_rig
 from softgrip_ros.nodes._common import (
     DIAGNOSTICS_CHECK,
     LATCHED,
+    RATE_WINDOW,
     Declarer,
     DiagnosticsGate,
     run_node,
@@ -397,9 +398,10 @@ class StiffnessEstimatorNode(Node):
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
         start, counts = self._window
-        span = max(now - start, 1e-9)
-        self.rates = {k: (self.received[k] - counts[k]) / span for k in INPUTS}
-        self._window = (now, dict(self.received))
+        if now - start >= RATE_WINDOW:   # over a whole second, however often health is checked
+            span = now - start
+            self.rates = {k: (self.received[k] - counts[k]) / span for k in INPUTS}
+            self._window = (now, dict(self.received))
         core = self.core
         build = core.build
         stale = self._p['stale_timeout']

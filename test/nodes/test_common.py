@@ -49,7 +49,8 @@ def test_diagnostics_go_out_at_once_on_a_level_change_and_else_once_a_period():
     assert gate.publish(status(DiagnosticStatus.OK))            # the first: out
     for t in (0.2, 0.4, 0.6, 0.8):
         now[0] = t
-        assert not gate.publish(status(DiagnosticStatus.OK, f'{t}'))  # same level: waits
+        assert not gate.publish(status(DiagnosticStatus.OK))    # the same: waits
+    assert gate.publish(status(DiagnosticStatus.OK, 'a frame failed'))   # a new message: now
     now[0] = 0.9
     assert gate.publish(status(DiagnosticStatus.ERROR))         # a new level: at once
     now[0] = 1.1
@@ -57,4 +58,4 @@ def test_diagnostics_go_out_at_once_on_a_level_change_and_else_once_a_period():
     now[0] = 2.0
     assert gate.publish(status(DiagnosticStatus.ERROR))         # the period's beat
     assert [m.status[0].level for m in publisher.sent] == [
-        DiagnosticStatus.OK, DiagnosticStatus.ERROR, DiagnosticStatus.ERROR]
+        DiagnosticStatus.OK, DiagnosticStatus.OK, DiagnosticStatus.ERROR, DiagnosticStatus.ERROR]
