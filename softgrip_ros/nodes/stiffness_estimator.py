@@ -50,7 +50,6 @@ from softgrip_ros.model.estimator import (
 )
 from softgrip_ros.model.rig import RigDescription, load_rig
 from softgrip_ros.nodes._common import (
-    DIAGNOSTICS_CHECK,
     LATCHED,
     RATE_WINDOW,
     Declarer,
@@ -157,7 +156,9 @@ class StiffnessEstimatorNode(Node):
         self.create_service(Trigger, '~/capture_reference', self._capture_service)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
-        self.create_timer(DIAGNOSTICS_CHECK, self._publish_diagnostics)
+        # Once a second: its health is the model's, which a faster check would only cost CPU for
+        # (the matrix's deadlines are the drivers' and the controllers').
+        self.create_timer(1.0, self._publish_diagnostics)
         self._inputs_thread.start()
         self.get_logger().info(
             f'stiffness estimator on {self.rig_file}: grasp from {self._topic("grasp_force")} '

@@ -264,8 +264,10 @@ class RosRig:
                     name=f'fingertips.{tip.name}.{key}',
                     value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                          double_value=float(value))))
+        # Generous: an estimator that has just started (or a loaded machine) builds its model
+        # before it answers.
         answer = self._call(self._estimator_params, SetParameters.Request(parameters=parameters),
-                            10.0)
+                            30.0)
         if answer is None:
             raise TrialError('the stiffness estimator is not running (no '
                              '/stiffness_estimator/set_parameters): start it first')
