@@ -29,6 +29,7 @@ import urllib.request
 
 import common
 import numpy as np
+from table import Row
 
 from softgrip_ros.trials.suite import FakeSuite
 
@@ -190,6 +191,13 @@ def summary(shares: dict[str, list[float]], watcher: str) -> dict:
                 'samples': len(values)}
     return {'suite_cores': pct(suite), 'watcher_cores': pct(mine), 'ratio': pct(ratio),
             'per_node_cores_p50': {k: float(np.median(v)) for k, v in shares.items()}}
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary table's row: the dashboard's CPU as a share of the suite's."""
+    return [Row(11, 'dashboard CPU / suite CPU, p90 of 1 s windows', 'share',
+                r['dashboard']['ratio']['p90'], r['bare_subscriber']['ratio']['p90'],
+                'bare subscriber', ('<=', TARGET_RATIO))]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,6 +26,7 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message, serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
+from table import Row
 
 TARGET_UPDATE_P99_US = 50.0
 TARGET_LATENCY_P99_MS = 3.0
@@ -166,6 +167,19 @@ def latency(seconds: float, rate: float) -> dict:
             if process.poll() is None:
                 process.kill()
     return {name: percentiles(values) for name, values in listener.close().items()}
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary rows: update cost and force-to-pose latency beside a bare relay."""
+    u, lat = r['update_us'], r['latency_ms']
+    return [Row(9, 'estimator forward update + conversion, p99', 'us',
+                u['forward_no_publish']['p99'], u['relay_no_publish']['p99'],
+                'bare relay callback', ('<=', TARGET_UPDATE_P99_US)),
+            Row(9, 'estimator inverse update + conversion, p99', 'us',
+                u['inverse_no_publish']['p99'], u['relay_no_publish']['p99'],
+                'bare relay callback', ('<=', TARGET_UPDATE_P99_US)),
+            Row(9, 'force stamp to pose at a subscriber, p99', 'ms', lat['estimator']['p99'],
+                lat['relay']['p99'], 'bare relay node', ('<=', TARGET_LATENCY_P99_MS))]
 
 
 def main(argv: list[str] | None = None) -> int:

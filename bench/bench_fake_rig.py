@@ -23,6 +23,7 @@ import time
 
 import common
 import numpy as np
+from table import Row
 
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.resources import config_file
@@ -110,6 +111,15 @@ def run(repetitions: int, seconds: float) -> dict:
             'target': TARGET_CORE_PER_KHZ,
             'meets_target': bool(p(shares, 99) < TARGET_CORE_PER_KHZ)},
     }
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary rows: speed as fast as possible, and real-time CPU with a host."""
+    speed, core = r['afap_speed'], r['realtime_core_per_khz_imu']
+    return [Row(5, 'fake rig as fast as possible, slowest run', 'x real time', speed['p1'],
+                1.0, 'real time', ('>=', TARGET_SPEED)),
+            Row(5, 'fake rig real time with a host, p99', 'cores/kHz IMU', core['p99'],
+                core['without_host_p50'], 'no host, p50', ('<=', TARGET_CORE_PER_KHZ))]
 
 
 def main(argv: list[str] | None = None) -> int:

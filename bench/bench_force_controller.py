@@ -17,6 +17,7 @@ import sys
 
 import common
 import numpy as np
+from table import Row
 
 TARGET_JITTER_MS = 0.5
 TARGET_LATENCY_MS = 1.0
@@ -64,6 +65,15 @@ def run(seconds: float) -> dict:
         'meets_jitter_target': bool(jitter <= TARGET_JITTER_MS),
         'meets_latency_target': bool(latency <= TARGET_LATENCY_MS),
     }
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary rows: loop jitter beside a bare timer's, and sample to command."""
+    return [Row(8, 'force loop period error at 500 Hz, p99', 'ms', r['period_error_p99_ms'],
+                r['bare_timer_period_error_p99_ms'], 'bare 500 Hz timer',
+                ('<=', TARGET_JITTER_MS)),
+            Row(8, 'force sample received to command written, p99', 'ms',
+                r['sample_to_command_p99_ms'], None, '', ('<=', TARGET_LATENCY_MS))]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,6 +25,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
+from table import Row
 
 TARGET_PUBLISHED = 0.995
 TARGET_RATIO = 1.5
@@ -103,6 +104,17 @@ def run(repetitions: int, seconds: float) -> dict:
             'ratio_p50': float(p(ratios, 50)), 'ratio_max': float(max(ratios)),
             'target_ratio': TARGET_RATIO, 'meets_target': bool(max(ratios) <= TARGET_RATIO)},
     }
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary table's rows: delivery, stamps, and CPU against a bare publisher."""
+    cpu = r['cpu_ms_per_1000_samples']
+    return [Row(6, 'IMU published / produced at 1 kHz, worst run', 'share',
+                r['published_over_produced']['min'], None, '', ('>=', TARGET_PUBLISHED)),
+            Row(6, 'IMU stamp error against sample time, p99', 'us',
+                r['stamp_error_us']['p99'], None, '', ('<=', 1000.0)),
+            Row(6, 'IMU driver CPU per 1000 samples, p50', 'ms', cpu['driver_p50'],
+                cpu['bare_p50'], 'bare publisher', ('ratio<=', TARGET_RATIO))]
 
 
 def main(argv: list[str] | None = None) -> int:

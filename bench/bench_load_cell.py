@@ -21,6 +21,7 @@ import common
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from table import Row
 
 TARGET_EXTRA_P99_MS = 2.0
 CHILD = str(Path(__file__).with_name('load_cell_child.py'))
@@ -61,6 +62,12 @@ def run(seconds: float) -> dict:
     out['target_extra_p99_ms'] = TARGET_EXTRA_P99_MS
     out['meets_target'] = bool(extra <= TARGET_EXTRA_P99_MS)
     return out
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary table's row: sample-to-subscriber latency above a bare publisher's."""
+    return [Row(7, 'load cell sample to a subscriber, p99', 'ms', r['node']['p99_ms'],
+                r['bare']['p99_ms'], 'bare publisher', ('extra<=', TARGET_EXTRA_P99_MS))]
 
 
 def main(argv: list[str] | None = None) -> int:

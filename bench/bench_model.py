@@ -29,6 +29,7 @@ import time
 
 import common
 import numpy as np
+from table import Row
 
 from softgrip_ros.model.rig import RigDescription, load_rig
 from softgrip_ros.resources import config_file
@@ -37,10 +38,19 @@ TARGET_US = {'update': 20.0, 'rebuild': 200.0}
 
 
 def baseline_grasp_stiffness(rig: RigDescription, grasp_force: float) -> list[list[float]]:
-    """K_G the plain way: every spring of every contact, in Python loops."""
+    """K_G the plain way: every spring of every contact, in Python loops.
+
+    With a force-controlled fingertip, its normal translation is condensed out by hand too
+    (k - c c^T / (n . c), c = k_held n), as the model does.
+    """
     k = [[0.0] * 6 for _ in range(6)]
     m, n = rig.m, rig.n
+    held = [[0.0] * 6 for _ in range(6)]
+    normal = [0.0] * 6
     for tip in rig.fingertips:
+        is_held = tip.name == rig.force_controlled
+        if is_held:
+            normal[:3] = [tip.frame.rotation.tolist()[r][2] for r in range(3)]
         hertz = tip.geometry.at_force(grasp_force)
         radius = hertz.contact_radius
         stiffness = (hertz.tangential_stiffness, hertz.tangential_stiffness,
@@ -61,6 +71,14 @@ def baseline_grasp_stiffness(rig: RigDescription, grasp_force: float) -> list[li
                     for r in range(6):
                         for c in range(6):
                             k[r][c] += w * line[r] * line[c]
+                            if is_held:
+                                held[r][c] += w * line[r] * line[c]
+    if rig.force_controlled is not None:
+        column = [sum(held[r][c] * normal[c] for c in range(6)) for r in range(6)]
+        along = sum(normal[r] * column[r] for r in range(6))
+        for r in range(6):
+            for c in range(6):
+                k[r][c] -= column[r] * column[c] / along
     return k
 
 
@@ -154,6 +172,17 @@ def run(rounds: int, per_round: int) -> dict[str, dict]:
                           for label, values in baselines.items()},
         }
     return results
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary table's rows: update and rebuild p99 against their fair baselines."""
+    update, rebuild = r['update'], r['rebuild']
+    return [Row(3, 'model update (forward + inverse), p99', 'us', update['ours_us']['p99'],
+                update['baselines']['numpy-solve']['us']['p99'], 'numpy solve',
+                ('<=', TARGET_US['update'])),
+            Row(3, 'K_G rebuild for a new grasp force, p99', 'us', rebuild['ours_us']['p99'],
+                rebuild['baselines']['per-spring']['us']['p99'], 'per-spring loops',
+                ('<=', TARGET_US['rebuild']))]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,6 +17,7 @@ import time
 
 import common
 import numpy as np
+from table import Row
 
 from softgrip_ros.devices import protocol
 
@@ -95,6 +96,13 @@ def run(repetitions: int) -> dict[str, dict]:
                          'load_bytes_per_s': load,
                          'meets_target': bool(p1 >= TARGET_RATIO)}
     return results
+
+
+def rows(r: dict) -> list[Row]:
+    """Return the summary table's rows: each parser's slowest round against the rig's load."""
+    return [Row(4, f'{name} parser throughput, slowest round', 'B/s',
+                r[name]['ratio_p1'] * r[name]['load_bytes_per_s'], r[name]['load_bytes_per_s'],
+                "the rig's load", ('ratio>=', TARGET_RATIO)) for name in ('binary', 'ascii')]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,8 @@
     axis: x
     estop_topic: /softgrip/estop
     rate: 500.0               # Hz
+    loop_priority: 40         # SCHED_FIFO for the loop thread where permitted, else normal
+                              # with a warning (docs/FORCE_CONTROL.md); 0: never ask
     setpoint: 0.0             # N
     kp: 0.5
     kd: 0.0
@@ -40,6 +42,7 @@
     axis: x
     estop_topic: /softgrip/estop
     rate: 500.0
+    loop_priority: 40
     setpoint: 0.0
     kp: 0.5
     kd: 0.0

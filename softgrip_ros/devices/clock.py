@@ -5,8 +5,9 @@ jitter on top, so the arrival time is late by a varying amount. The device's own
 (microseconds since boot, uint32) is exact but on another clock that drifts by tens of ppm.
 :class:`DeviceClockMapper` estimates the map host = device + offset + drift * device online,
 from the lower envelope of (arrival - device time): the samples that arrived fastest. Minima
-per bucket of device time are fitted with a straight line over a sliding window, which recovers
-offset and drift and ignores the jitter above the floor. A configured latency (the floor
+per bucket of device time are fitted with the lower envelope (the lower convex hull) over a
+sliding window, which recovers offset and drift and ignores the jitter above the floor and any
+stretch of uniformly late samples. A configured latency (the floor
 itself, which no timestamp can reveal) is subtracted last.
 
 Without device timestamps, :class:`ArrivalClock` stamps arrival time minus the configured
@@ -158,10 +159,9 @@ class DeviceClockMapper:
         t, delay = np.array(self._points).T
         slope = 0.0
         if t[-1] - t[0] >= MIN_DRIFT_SPAN_S:
-            slope = min(max(float(np.polyfit(t, delay, 1)[0]), -self._max_drift), self._max_drift)
-        # A line through bucket minima sits on the envelope only on average; lower it onto the
-        # fastest points so the floor, not the mean of the minima, is what is mapped, and no
-        # sample the fit has seen is stamped after it arrived.
+            slope = min(max(envelope_slope(self._points), -self._max_drift), self._max_drift)
+        # Lower the line onto the fastest points, so the floor is what is mapped and no sample
+        # the fit has seen is stamped after it arrived.
         intercept = float(np.min(delay - slope * t))
         self._drift, self._offset_s = slope, intercept
 
@@ -169,6 +169,37 @@ class DeviceClockMapper:
         t = (device_us - self._origin_us) * 1e-6
         host_s = t + self._offset_s + self._drift * t
         return self._origin_ns + round(host_s * 1e9) - self._latency_ns
+
+
+def envelope_slope(points) -> float:
+    """Return the slope of the lower envelope of (time, delay) points, sorted by time.
+
+    The envelope is the lower convex hull; its line is the hull edge over the points' mean
+    time, which of all lines below every point is the one closest to them on average (the
+    linear programme of clock synchronisation). Unlike a least-squares line through the
+    bucket minima, it is not tilted by a stretch in which every sample came late (a loaded
+    start-up): late buckets lie above the envelope and do not touch it. A line through two
+    points is exact; for the hull itself, a monotone chain over a few dozen points is shorter
+    than handling Qhull's refusal of collinear input.
+    """
+    hull: list[tuple[float, float]] = []
+    for point in points:
+        while len(hull) >= 2 and _turn(hull[-2], hull[-1], point) <= 0.0:
+            hull.pop()
+        hull.append(point)
+    if len(hull) < 2:
+        return 0.0
+    mean_t = sum(p[0] for p in points) / len(points)
+    for (t0, d0), (t1, d1) in zip(hull, hull[1:]):
+        if t1 >= mean_t:
+            return (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
+    (t0, d0), (t1, d1) = hull[-2], hull[-1]
+    return (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
+
+
+def _turn(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]) -> float:
+    """Return the cross product (b - a) x (c - a): positive for a left (counter-clockwise) turn."""
+    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 
 
 def stamp_burst(clock: DeviceClockMapper | ArrivalClock, arrival_ns: int,

@@ -40,6 +40,7 @@ from std_srvs.srv import SetBool
 
 from softgrip_ros import conversions
 from softgrip_ros.control.force_pd import ForceLoop, LoopState, PdLaw, PdSettings, SafetySettings
+from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.reader import StreamReader
@@ -86,6 +87,7 @@ class ForceControllerNode(Node):
         self.last_command = protocol.MotorCommand(p['motor_id'], False, 0.0,
                                                   p['command_timeout_ms'])
         self.period_errors: list[float] = []     # |period - T| of timer steps, s
+        self.loop_priority = 0                   # SCHED_FIFO priority in force (0: normal)
         self.latencies: list[float] = []         # sample receipt to command written, s
         self._fault_reported = None
         self._link_lost = False
@@ -163,6 +165,9 @@ class ForceControllerNode(Node):
             'estop_topic': d.string('estop_topic', '/softgrip/estop', 'e-stop (std_msgs/Bool, '
                                     'latched): true stops every motor', **fixed),
             'rate': d.number('rate', 500.0, 'loop rate, Hz', 20.0, 2000.0, **fixed),
+            'loop_priority': d.integer('loop_priority', 0, 'SCHED_FIFO priority of the loop '
+                                       'thread where permitted (0: normal scheduling)', 0,
+                                       PRIORITY_RANGE[1], **fixed),
             'setpoint': d.number('setpoint', 0.0, 'force setpoint, N (also ~/setpoint)',
                                  -1e4, 1e4),
             'kp': d.number('kp', 0.5, 'proportional gain, N per N of error', 0.0, 1e4),
@@ -293,6 +298,11 @@ class ForceControllerNode(Node):
     # The loop ----------------------------------------------------------------------------------
 
     def _run(self) -> None:
+        refused = use_fifo_priority(self._p['loop_priority'])
+        self.loop_priority = 0 if refused else self._p['loop_priority']
+        if refused:
+            self.get_logger().warning(f'loop_priority {self._p["loop_priority"]}: {refused}; '
+                                      'the loop runs at normal priority')
         period = 1.0 / self._p['rate']
         next_tick = time.monotonic() + period
         while not self._stop.is_set():
@@ -386,6 +396,7 @@ class ForceControllerNode(Node):
             'commands_written': self.commands_written, 'write_failures': self.write_failures,
             'acks': self.acks, 'last_drive': self.last_command.drive,
             'period_error_p99_ms': round(jitter * 1e3, 3),
+            'loop_priority': self.loop_priority or 'normal',
             'sample_age_s': 'never' if age is None else round(age, 3),
             'internal_errors': self.internal_errors, 'last_error': self.link.stats.last_error}
         # What the driver's acknowledgements held that was dropped (bad CRC, garbage, a

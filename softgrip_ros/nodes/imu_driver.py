@@ -293,6 +293,7 @@ class ImuDriverNode(Node):
             return  # closing on shutdown: nothing to report
         if state is LinkState.CONNECTED:
             self.get_logger().info(f'IMU connected: {self.hardware_id}')
+            self.frozen.reset()  # a replugged sensor starts a new run of readings
         else:
             self.get_logger().warning(
                 f'IMU disconnected: {self.link.stats.last_error}; retrying with backoff',

@@ -287,6 +287,7 @@ class LoadCellNode(Node):
         if state is LinkState.CONNECTED:
             self.get_logger().info(f'load cell connected: {self.port}')
             self.converter.reset()
+            self.frozen.reset()  # a replugged cell starts a new run of readings
         else:
             self.get_logger().warning(f'load cell disconnected: {self.link.stats.last_error}; '
                                       'retrying with backoff', throttle_duration_sec=5.0)

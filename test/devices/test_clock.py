@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softgrip_ros.devices.clock import TIME_MODULO, ArrivalClock, DeviceClockMapper
+from softgrip_ros.devices.clock import TIME_MODULO, ArrivalClock, DeviceClockMapper, envelope_slope
 from softgrip_ros.errors import ConfigError
 
 
@@ -93,3 +93,35 @@ def test_a_loaded_start_up_does_not_stamp_samples_in_the_future():
         worst_ahead_ms = max(worst_ahead_ms, (stamp - (true_ns + late)) / 1e6)
     assert worst_ahead_ms <= 0.0, worst_ahead_ms  # 280 ms without the bounds
     assert abs(mapper.drift_ppm) <= 6000.0
+
+
+def test_a_stretch_of_late_samples_does_not_tilt_the_mapping_once_it_has_passed():
+    # Three seconds in which every sample arrives 20-100 ms late (the whole suite starting on
+    # two cores), then the usual 1-2 ms. A least-squares line through the bucket minima leans
+    # on the late stretch for the whole 20 s window: it held the drift at its bound and
+    # stamped samples up to 115 ms late on the fake rig. The lower envelope ignores the
+    # stretch: two seconds after it, stamps are back on the floor.
+    rng = np.random.default_rng(3)
+    mapper = DeviceClockMapper()
+    host = 1_700_000_000_000_000_000
+    errors_ms = []
+    for i in range(20_000):  # 20 s at 1 kHz
+        true_ns = host + i * 1_000_000
+        late_s = 0.001 + 0.001 * rng.random()
+        if 1_000 <= i < 4_000:
+            late_s += 0.02 + 0.08 * rng.random()
+        stamp = mapper.stamp(true_ns + int(late_s * 1e9), 5_000 + i * 1_000)
+        errors_ms.append(abs(stamp - true_ns) / 1e6)
+    after = np.array(errors_ms[6_000:])
+    assert after.max() <= 2.1, after.max()   # the 1-2 ms floor; 12 ms with the old fit
+    assert abs(mapper.drift_ppm) <= 50.0, mapper.drift_ppm
+
+
+def test_the_envelope_slope_is_the_line_under_the_points_not_through_them():
+    # Points on a line of slope 1e-4 and, above it, a late cluster that would tilt a fit.
+    on_line = [(t, 1e-4 * t) for t in np.linspace(0.0, 20.0, 21)]
+    late = [(t, 1e-4 * t + 0.05) for t in np.linspace(2.0, 5.0, 7)]
+    points = sorted(on_line + late)
+    assert envelope_slope(points) == pytest.approx(1e-4, rel=1e-9)
+    assert envelope_slope([(0.0, 0.0)]) == 0.0
+    assert envelope_slope([(0.0, 0.0), (1.0, 0.002)]) == pytest.approx(0.002)

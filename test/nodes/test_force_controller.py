@@ -157,6 +157,21 @@ def test_commands_are_zero_and_unarmed_until_enabled_then_within_limits(controll
     assert all(math.isfinite(d) for d in drives)
 
 
+def test_the_loop_thread_takes_its_priority_where_permitted_and_reports_it(controller):
+    from softgrip_ros.control.realtime import use_fifo_priority
+
+    c = controller({'loop_priority': 20})
+    assert wait_for(lambda: c.node._thread.is_alive() and len(c.motor.commands) > 5)
+    # What this machine permits, asked the same way from a thread of our own.
+    probe: list[str] = []
+    thread = threading.Thread(target=lambda: probe.append(use_fifo_priority(20)))
+    thread.start()
+    thread.join()
+    expected = 'normal' if probe[0] else '20'
+    assert c.node.loop_priority == (0 if probe[0] else 20)
+    assert wait_for(lambda: c.value('loop_priority') == expected)
+
+
 def test_enabling_before_any_force_sample_is_refused_and_stays_disabled(controller):
     c = controller({'force_topic': '/nobody/force'})
     assert wait_for(lambda: c.node.link.state.value == 'connected')
@@ -412,14 +427,23 @@ def test_closed_loop_on_the_fake_rig_steps_to_30_n_and_holds_while_f1_steps(ros,
         push = SerialPort(str(run_dir / 'motor_push'), 460800, timeout=0.01)
         held_from = time.time()
         seq = 0
-        for f1 in range(11):
-            until = time.monotonic() + 0.3
+
+        def command_push(f1: float, until: float) -> None:
+            nonlocal seq
             while time.monotonic() < until:
                 push.write(protocol.encode(protocol.MotorCommand(0, True, f1 / 20.0, 100),
                                            seq, 0))
                 push.read(4096)
                 seq += 1
                 time.sleep(0.005)
+
+        for f1 in range(11):
+            command_push(f1, time.monotonic() + 0.3)
+        # A loaded machine delivers the rig's truth late: hold 10 N until it is seen, so the
+        # check below judges the grasp under the whole step, not the delivery lag.
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and max(pushes) < 9.5:
+            command_push(10, time.monotonic() + 0.1)
         push.close()
         held = np.array([f for t, f in truth if t >= held_from])
         assert max(pushes) == pytest.approx(10.0, abs=0.5)  # F1 did reach 10 N

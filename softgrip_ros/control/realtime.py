@@ -1,0 +1,40 @@
+"""Real-time scheduling for a control thread, where the operating system allows it.
+
+A 500 Hz loop that shares two cores with a fake rig, a recorder and five other nodes wakes
+milliseconds late whenever every core is busy: the scheduler's fairness is not a deadline.
+Under SCHED_FIFO the loop's thread preempts every normal thread when its timer fires, which
+is what a control loop needs and what ros2_control-style drivers ask for. Linux grants it to
+root, to CAP_SYS_NICE, or to users with an ``rtprio`` limit (``/etc/security/limits.conf``);
+elsewhere the loop runs at normal priority and says so once. The kernel's real-time throttling
+(``sched_rt_runtime_us``, 95 % by default) keeps a runaway thread from locking the machine.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: SCHED_FIFO priorities a thread may ask for (1 lowest); 99 is left to the kernel's own.
+PRIORITY_RANGE = (1, 98)
+
+
+def use_fifo_priority(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority``; return '' or why not.
+
+    0 asks for nothing (normal scheduling) and returns ''. Never raises for the operating
+    system's refusal: a loop at normal priority is still a working loop.
+    """
+    if priority == 0:
+        return ''
+    low, high = PRIORITY_RANGE
+    if not low <= priority <= high:
+        return f'priority {priority} is outside {low}..{high}'
+    if not hasattr(os, 'sched_setscheduler'):
+        return 'this operating system has no SCHED_FIFO'
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return ('not permitted (needs root, CAP_SYS_NICE or an rtprio limit in '
+                '/etc/security/limits.conf)')
+    except OSError as exc:
+        return f'refused: {exc.strerror or exc}'
+    return ''

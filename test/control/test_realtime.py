@@ -1,0 +1,44 @@
+"""SCHED_FIFO for a control thread: taken where permitted, refused in one line elsewhere."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+
+from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
+
+
+def in_thread(priority: int) -> tuple[str, int]:
+    """Ask for ``priority`` in a new thread; return the answer and the thread's policy."""
+    out: list = []
+
+    def ask() -> None:
+        out.append(use_fifo_priority(priority))
+        out.append(os.sched_getscheduler(0))
+    thread = threading.Thread(target=ask)
+    thread.start()
+    thread.join()
+    return out[0], out[1]
+
+
+def test_zero_asks_for_nothing_and_keeps_normal_scheduling():
+    assert in_thread(0) == ('', os.SCHED_OTHER)
+
+
+@pytest.mark.parametrize('priority', [-1, PRIORITY_RANGE[1] + 1, 200])
+def test_a_priority_outside_the_range_is_refused_with_the_range(priority):
+    answer, policy = in_thread(priority)
+    assert answer == f'priority {priority} is outside 1..98'
+    assert policy == os.SCHED_OTHER
+
+
+def test_the_thread_runs_fifo_where_permitted_else_says_why():
+    answer, policy = in_thread(10)
+    if answer:   # not root, no CAP_SYS_NICE, no rtprio limit: the one-line reason, no raise
+        assert 'not permitted' in answer and policy == os.SCHED_OTHER
+    else:
+        assert policy == os.SCHED_FIFO
+    # Only the asking thread changed: this one (and so the process's others) did not.
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

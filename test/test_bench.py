@@ -1,0 +1,67 @@
+"""bench/: the summary table's arithmetic, and the model benchmark's agreement with the model.
+
+No timing is asserted here: speed is bench/'s business. What is held is that the table says
+met, not met and by how much correctly, and that a benchmark still measures the model it
+names (the model bench's hand-written baseline must give the model's answer).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+import sys
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / 'bench'
+sys.path.insert(0, str(BENCH))
+
+import table  # noqa: E402
+from table import Row  # noqa: E402
+
+
+def test_each_goal_kind_judges_its_own_number():
+    assert Row(3, 'm', 'us', 9.5, 46.5, 'numpy', ('<=', 20.0)).met is True
+    assert Row(3, 'm', 'us', 25.0, 46.5, 'numpy', ('<=', 20.0)).met is False
+    assert Row(4, 'm', 'B/s', 4e6, 3e4, 'load', ('ratio>=', 20.0)).met is True
+    assert Row(4, 'm', 'B/s', 4e5, 3e4, 'load', ('ratio>=', 20.0)).met is False
+    assert Row(7, 'm', 'ms', 3.9, 2.0, 'bare', ('extra<=', 2.0)).met is True
+    assert Row(7, 'm', 'ms', 4.1, 2.0, 'bare', ('extra<=', 2.0)).met is False
+    assert Row(12, 'm', 'MB', 100.0, 70.0, 'twin').met is None
+
+
+def test_a_missed_goal_says_by_how_much_and_nan_is_never_met():
+    row = Row(8, 'jitter', 'ms', 1.5, 0.1, 'bare', ('<=', 0.5))
+    assert row.shortfall() == '3.00x the goal'
+    assert 'NO (3.00x the goal)' in table.text_table([row])
+    assert Row(8, 'jitter', 'ms', math.nan, 0.1, 'bare', ('<=', 0.5)).met is False
+    assert Row(8, 'jitter', 'ms', 0.2, 0.1, 'bare', ('<=', 0.5)).shortfall() == ''
+
+
+def test_a_goal_on_the_baseline_needs_one_and_kinds_are_checked():
+    with pytest.raises(ValueError, match='needs a baseline'):
+        Row(4, 'm', 'B/s', 1.0, None, '', ('ratio>=', 20.0))
+    with pytest.raises(ValueError, match='unknown goal kind'):
+        Row(4, 'm', 'B/s', 1.0, 1.0, 'x', ('<', 20.0))
+
+
+def test_rows_survive_results_json_and_print_as_markdown():
+    rows = [Row(3, 'update p99', 'us', 9.5, 46.5, 'numpy solve', ('<=', 20.0)),
+            Row(12, 'memory | node', 'MB', 104.0, 70.0, 'twin')]
+    again = [table.from_dict(json.loads(json.dumps(r.as_dict()))) for r in rows]
+    assert again == rows
+    markdown = table.markdown_table(again).splitlines()
+    assert markdown[0].startswith('| issue | metric | ours |')
+    assert markdown[2] == ('| #3 | update p99 | 9.5 us | 46.5 (numpy solve) | 0.204 | <= 20 us '
+                           '| yes |')
+    assert 'memory / node' in markdown[3]   # a pipe in a cell would break the table
+
+
+def test_the_model_benchmark_baseline_agrees_with_the_model_and_gives_its_rows():
+    import bench_model
+
+    results = bench_model.run(rounds=1, per_round=20)   # asserts the agreement itself
+    rows = bench_model.rows(results)
+    assert [r.issue for r in rows] == [3, 3]
+    assert all(math.isfinite(r.ours) and r.ours > 0 and r.baseline > 0 for r in rows)
