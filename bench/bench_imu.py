@@ -113,8 +113,9 @@ def rows(r: dict) -> list[Row]:
                 r['published_over_produced']['min'], None, '', ('>=', TARGET_PUBLISHED)),
             Row(6, 'IMU stamp error against sample time, p99', 'us',
                 r['stamp_error_us']['p99'], None, '', ('<=', 1000.0)),
-            Row(6, 'IMU driver CPU per 1000 samples, p50', 'ms', cpu['driver_p50'],
-                cpu['bare_p50'], 'bare publisher', ('ratio<=', TARGET_RATIO))]
+            # Judged as the benchmark itself judges it: the worst of the paired runs.
+            Row(6, "IMU driver CPU over a bare publisher's, worst paired run", 'x',
+                cpu['ratio_max'], None, '', ('<=', TARGET_RATIO))]
 
 
 def main(argv: list[str] | None = None) -> int:

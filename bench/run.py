@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 from pathlib import Path
 import platform
@@ -128,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
             status = module.main(['--json', str(path)])
             results = json.loads(path.read_text())
             rows += module.rows(results)
-        except Exception as exc:  # noqa: BLE001 - one broken benchmark must not hide the rest
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - one broken benchmark
+            # must not hide the rest (SystemExit: a benchmark's own argument parser)
             status, results = 1, None
             failures.append(f'{name}: {type(exc).__name__}: {exc}')
             print(f'run.py: {name} failed: {type(exc).__name__}: {exc}', file=sys.stderr)
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         print(flush=True)
     report.update(finished=now(), seconds=time.monotonic() - started,
                   rows=[r.as_dict() for r in rows], failures=failures)
-    RESULTS.write_text(json.dumps(report, indent=2))
+    RESULTS.write_text(json.dumps(finite(report), indent=2, allow_nan=False))
     MARKDOWN.write_text(markdown(report))
     print(f'all benchmarks, {report["seconds"] / 60:.1f} minutes on '
           f'{machine_line(report["machine"])}')
@@ -151,6 +153,17 @@ def main(argv: list[str] | None = None) -> int:
     for failure in failures:
         print(f'failed to run: {failure}')
     return 1 if failures else 0
+
+
+def finite(value: object) -> object:
+    """Return ``value`` with every NaN or infinity replaced by None (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    return value
 
 
 def now() -> str:

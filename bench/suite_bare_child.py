@@ -6,8 +6,9 @@ model. ``python suite_bare_child.py MODE SECONDS`` with MODE one of:
 * ``imu_driver``: Imu on /bare/imu/data and /bare/imu/data_raw at 1 kHz;
 * ``grasp_load_cell``, ``push_load_cell``: WrenchStamped force and raw at 80 Hz, stamped now;
 * ``grasp_force_controller``, ``push_force_controller``: subscribes its cell's force and steps
-  a 500 Hz loop in its own thread, publishing JointState each step; prints the p99 loop period
-  error of each 500 steps, as the real controller reports it;
+  a 500 Hz loop in its own thread (SCHED_FIFO at the suite's priority where permitted, as the
+  real loop asks), publishing JointState each step; prints the p99 loop period error of each
+  500 steps, as the real controller reports it, with the wall time each began;
 * ``stiffness_estimator``: each push-cell sample becomes a PoseStamped (stamp kept) and a
   TwistStamped; every 10th IMU sample a WrenchStamped;
 * ``recorder``: a raw subscription to every /bare topic (what the recorder receives; it
@@ -18,6 +19,7 @@ The loops sleep to absolute deadlines, as the real nodes do, so no twin drifts o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import json
 import sys
 import threading
@@ -27,10 +29,14 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 
+from softgrip_ros.control.realtime import use_fifo_priority
+
 SENSOR = qos_profile_sensor_data
+LOOP_PRIORITY = 40   # config/force_controllers.yaml's loop_priority
 TOPICS = {
     '/bare/imu/data': Imu, '/bare/imu/data_raw': Imu,
     '/bare/grasp/force': WrenchStamped, '/bare/grasp/raw': WrenchStamped,
@@ -41,12 +47,12 @@ TOPICS = {
 }
 
 
-def stamp(msg) -> None:
+def stamp(msg: Imu | WrenchStamped | JointState) -> None:
     """Stamp a message now."""
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
 
 
-def paced(rate: float, seconds: float, step) -> None:
+def paced(rate: float, seconds: float, step: Callable[[], None]) -> None:
     """Call ``step`` at ``rate`` Hz to absolute deadlines for ``seconds``."""
     period = 1.0 / rate
     end = time.monotonic() + seconds
@@ -57,7 +63,7 @@ def paced(rate: float, seconds: float, step) -> None:
         time.sleep(max(next_time - time.monotonic(), 0.0))
 
 
-def spin_for(node, seconds: float) -> None:
+def spin_for(node: Node, seconds: float) -> None:
     """Spin ``node`` until ``seconds`` have passed."""
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -103,17 +109,18 @@ def force_controller(which: str, seconds: float) -> None:
     latest = {'force': 0.0}
     node.create_subscription(WrenchStamped, f'/bare/{which}/force',
                              lambda m: latest.update(force=m.wrench.force.x), SENSOR)
-    errors: list[float] = []
+    errors: list[tuple[int, float]] = []   # (wall ns, |period - T| s)
     stop = threading.Event()
 
     def loop() -> None:
+        use_fifo_priority(LOOP_PRIORITY)
         period = 0.002
         next_tick = time.monotonic() + period
         msg = JointState(name=['setpoint', 'measured', 'command'])
         while not stop.is_set():
             time.sleep(max(next_tick - time.monotonic(), 0.0))
             now = time.monotonic()
-            errors.append(abs(now - next_tick))
+            errors.append((time.time_ns(), abs(now - next_tick)))
             next_tick += period
             if now - next_tick > period:
                 next_tick = now + period
@@ -125,7 +132,7 @@ def force_controller(which: str, seconds: float) -> None:
     spin_for(node, seconds)
     stop.set()
     thread.join(timeout=5)
-    windows = [float(np.percentile(errors[i:i + 500], 99)) * 1e3
+    windows = [[errors[i][0], float(np.percentile([e for _, e in errors[i:i + 500]], 99)) * 1e3]
                for i in range(0, len(errors) - 499, 500)]
     print(json.dumps({'period_error_p99_ms_per_second': windows}), flush=True)
 

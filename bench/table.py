@@ -39,7 +39,7 @@ class Row:
     @property
     def ratio(self) -> float | None:
         """Our value over the baseline's; None without a baseline or when it is zero."""
-        if self.baseline is None or self.baseline == 0.0:
+        if self.baseline is None or self.baseline == 0.0 or math.isnan(self.baseline):
             return None
         return self.ours / self.baseline
 
@@ -136,6 +136,11 @@ def markdown_table(rows: list[Row]) -> str:
 
 def from_dict(d: dict) -> Row:
     """Return the row that :meth:`Row.as_dict` wrote (for the README from results.json)."""
-    goal = d.get('goal_spec')
-    return Row(d['issue'], d['metric'], d['unit'], d['ours'], d.get('baseline'),
-               d.get('baseline_name', ''), None if goal is None else (goal[0], goal[1]))
+    goal = None if d.get('goal_spec') is None else (d['goal_spec'][0], d['goal_spec'][1])
+    # Strict JSON has no NaN: a figure that could not be measured was written as null.
+    ours = math.nan if d['ours'] is None else d['ours']
+    baseline = d.get('baseline')
+    if baseline is None and goal is not None and goal[0] not in ('<=', '>='):
+        baseline = math.nan
+    return Row(d['issue'], d['metric'], d['unit'], ours, baseline, d.get('baseline_name', ''),
+               goal)

@@ -58,6 +58,16 @@ def test_rows_survive_results_json_and_print_as_markdown():
     assert 'memory / node' in markdown[3]   # a pipe in a cell would break the table
 
 
+def test_a_figure_that_could_not_be_measured_reads_back_as_not_met():
+    import run
+
+    row = Row(12, 'jitter', 'ms', math.nan, math.nan, 'bare', ('<=', 0.5))
+    written = json.dumps(run.finite(row.as_dict()), allow_nan=False)   # strict JSON
+    again = table.from_dict(json.loads(written))
+    assert again.met is False and again.ratio is None
+    assert table.cells(again)[2] == 'nan ms'
+
+
 def test_the_model_benchmark_baseline_agrees_with_the_model_and_gives_its_rows():
     import bench_model
 

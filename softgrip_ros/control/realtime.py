@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import os
 
+try:
+    import resource
+except ImportError:  # not on every platform: then the limit is simply not named
+    resource = None
+
 #: SCHED_FIFO priorities a thread may ask for (1 lowest); 99 is left to the kernel's own.
 PRIORITY_RANGE = (1, 98)
 
@@ -33,8 +38,17 @@ def use_fifo_priority(priority: int) -> str:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
-        return ('not permitted (needs root, CAP_SYS_NICE or an rtprio limit in '
-                '/etc/security/limits.conf)')
+        return f'not permitted ({_rtprio_hint(priority)})'
     except OSError as exc:
         return f'refused: {exc.strerror or exc}'
     return ''
+
+
+def _rtprio_hint(priority: int) -> str:
+    """Return what would permit ``priority``, naming this user's rtprio limit."""
+    limit = None
+    if resource is not None and hasattr(resource, 'RLIMIT_RTPRIO'):
+        limit = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+    have = '' if limit is None else f"; this user's rtprio limit is {limit}"
+    return (f'needs root, CAP_SYS_NICE or an rtprio limit of at least {priority} in '
+            f'/etc/security/limits.conf{have}')

@@ -7,8 +7,8 @@ jitter on top, so the arrival time is late by a varying amount. The device's own
 from the lower envelope of (arrival - device time): the samples that arrived fastest. Minima
 per bucket of device time are fitted with the lower envelope (the lower convex hull) over a
 sliding window, which recovers offset and drift and ignores the jitter above the floor and any
-stretch of uniformly late samples. A configured latency (the floor
-itself, which no timestamp can reveal) is subtracted last.
+stretch of uniformly late samples. A configured latency (the floor itself, which no timestamp
+can reveal) is subtracted last.
 
 Without device timestamps, :class:`ArrivalClock` stamps arrival time minus the configured
 latency; ``source`` tells diagnostics which of the two is in use.
@@ -17,6 +17,7 @@ latency; ``source`` tells diagnostics which of the two is in use.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 import math
 
 import numpy as np
@@ -159,7 +160,10 @@ class DeviceClockMapper:
         t, delay = np.array(self._points).T
         slope = 0.0
         if t[-1] - t[0] >= MIN_DRIFT_SPAN_S:
-            slope = min(max(envelope_slope(self._points), -self._max_drift), self._max_drift)
+            # Sorted: a device time that stepped back a little (allowed short of a reset)
+            # can append a point older than the last.
+            slope = min(max(envelope_slope(sorted(self._points)), -self._max_drift),
+                        self._max_drift)
         # Lower the line onto the fastest points, so the floor is what is mapped and no sample
         # the fit has seen is stamped after it arrived.
         intercept = float(np.min(delay - slope * t))
@@ -171,7 +175,7 @@ class DeviceClockMapper:
         return self._origin_ns + round(host_s * 1e9) - self._latency_ns
 
 
-def envelope_slope(points) -> float:
+def envelope_slope(points: Sequence[tuple[float, float]]) -> float:
     """Return the slope of the lower envelope of (time, delay) points, sorted by time.
 
     The envelope is the lower convex hull; its line is the hull edge over the points' mean

@@ -118,10 +118,13 @@ class ForceControllerNode(Node):
         self._loop_node.create_subscription(WrenchStamped,
                                             self.resolve_topic_name(p['force_topic']),
                                             self._on_force, qos_profile_sensor_data)
+        # The e-stop too: the loop thread may run at real-time priority (loop_priority), and
+        # on a busy machine the main executor's normal-priority thread can wait milliseconds.
+        self._loop_node.create_subscription(Bool, self.resolve_topic_name(p['estop_topic']),
+                                            self._on_estop, LATCHED)
         self._loop_executor = SingleThreadedExecutor(context=self.context)
         self._loop_executor.add_node(self._loop_node)
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)
-        self.create_subscription(Bool, p['estop_topic'], self._on_estop, LATCHED)
         group = MutuallyExclusiveCallbackGroup()
         self._enable_service = self.create_service(SetBool, '~/enable', self._on_enable,
                                                    callback_group=group)

@@ -181,14 +181,32 @@ class RosRig:
         """Publish one trial event."""
         self._events.publish(String(data=json.dumps({'time': time.time(), **payload})))
 
-    def _call(self, client: Any, request: Any, timeout: float) -> Any:
+    def _call(self, client: Any, request: Any, timeout: float,
+              resend_every: float | None = None) -> Any:
+        """Call a service; None without an answer within ``timeout``.
+
+        ``resend_every`` (for idempotent requests only) sends the request again while no
+        answer has come: with Fast DDS a client that calls as soon as it has discovered the
+        service can lose the response (the server's writer has not yet matched the client's
+        response reader, and rmw_fastrtps waits only briefly for it), and on a loaded machine
+        that wait runs out. A resent request is answered once the match exists.
+        """
         if not client.wait_for_service(timeout_sec=timeout):
             return None
-        future = client.call_async(request)
         deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
+        futures = [client.call_async(request)]
+        sent = time.monotonic()
+        while time.monotonic() < deadline:
+            done = next((f for f in futures if f.done()), None)
+            if done is not None:
+                return done.result()
+            if resend_every is not None and time.monotonic() - sent >= resend_every:
+                futures.append(client.call_async(request))
+                sent = time.monotonic()
             time.sleep(0.01)
-        return future.result() if future.done() else None
+        for future in futures:
+            client.remove_pending_request(future)
+        return None
 
     def configure(self, configuration: Configuration, rig_text: str) -> None:
         """Bring the fake suite up with the configuration, or ask the operator to fit it."""
@@ -267,7 +285,7 @@ class RosRig:
         # Generous: an estimator that has just started (or a loaded machine) builds its model
         # before it answers.
         answer = self._call(self._estimator_params, SetParameters.Request(parameters=parameters),
-                            30.0)
+                            30.0, resend_every=5.0)
         if answer is None:
             raise TrialError('the stiffness estimator is not running (no '
                              '/stiffness_estimator/set_parameters): start it first')

@@ -442,11 +442,11 @@ def test_closed_loop_on_the_fake_rig_steps_to_30_n_and_holds_while_f1_steps(ros,
         # A loaded machine delivers the rig's truth late: hold 10 N until it is seen, so the
         # check below judges the grasp under the whole step, not the delivery lag.
         deadline = time.monotonic() + 15.0
-        while time.monotonic() < deadline and max(pushes) < 9.5:
+        while time.monotonic() < deadline and max(pushes, default=0.0) < 9.5:
             command_push(10, time.monotonic() + 0.1)
         push.close()
         held = np.array([f for t, f in truth if t >= held_from])
-        assert max(pushes) == pytest.approx(10.0, abs=0.5)  # F1 did reach 10 N
+        assert max(pushes, default=0.0) == pytest.approx(10.0, abs=0.5)  # F1 did reach 10 N
         assert node.loop.state.value == 'running', node.loop.fault
         assert np.abs(held - 30.0).max() <= 0.5, (held.min(), held.max())
         c.executor.shutdown()

@@ -1,0 +1,54 @@
+"""RosRig._call: an idempotent request is sent again while its answer is missing.
+
+With Fast DDS a client that calls as soon as the service is discovered can lose the response;
+the trial runner then waited its whole timeout and reported the estimator as not running.
+Here the client is a stand-in whose first request is never answered, as in that race.
+"""
+
+from __future__ import annotations
+
+from softgrip_ros.nodes.trial_runner import RosRig
+
+
+class Future:
+    """A future that is answered or not."""
+
+    def __init__(self, answer: object | None) -> None:
+        self.answer = answer
+
+    def done(self) -> bool:
+        return self.answer is not None
+
+    def result(self) -> object:
+        return self.answer
+
+
+class LossyClient:
+    """Loses the response to the first ``lost`` requests, answers the rest."""
+
+    def __init__(self, lost: int) -> None:
+        self.lost = lost
+        self.sent = 0
+        self.removed = 0
+
+    def wait_for_service(self, timeout_sec: float) -> bool:
+        return True
+
+    def call_async(self, request: object) -> Future:
+        self.sent += 1
+        return Future(None if self.sent <= self.lost else f'answer to {request}')
+
+    def remove_pending_request(self, future: Future) -> None:
+        self.removed += 1
+
+
+def test_a_lost_response_is_recovered_by_sending_again():
+    client = LossyClient(lost=1)
+    assert RosRig._call(None, client, 'set', 2.0, resend_every=0.1) == 'answer to set'
+    assert client.sent == 2
+
+
+def test_without_resending_a_lost_response_times_out_and_is_forgotten():
+    client = LossyClient(lost=1)
+    assert RosRig._call(None, client, 'enable', 0.3) is None
+    assert client.sent == 1 and client.removed == 1
