@@ -163,10 +163,18 @@ class DiagnosticsGate:
     def publish(self, message: Any) -> bool:
         """Publish ``message`` (a DiagnosticArray) if due; return whether it was."""
         levels = tuple((s.name, bytes(s.level), s.message) for s in message.status)
+        return self.publish_if_due(levels, lambda: message)
+
+    def publish_if_due(self, levels: tuple, build: Callable[[], Any]) -> bool:
+        """Publish ``build()`` if due by its ``levels`` ((name, level, message) per status).
+
+        For a node whose checks share the interpreter with a real-time loop: the message,
+        with its dozens of values, is built only when it will be sent.
+        """
         now = self._clock()
         if levels == self._last and now - self._sent < self._period:
             return False
-        self._publisher.publish(message)
+        self._publisher.publish(build())
         self._last, self._sent = levels, now
         return True
 

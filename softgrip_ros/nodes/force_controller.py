@@ -30,6 +30,7 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -115,13 +116,16 @@ class ForceControllerNode(Node):
                                             namespace=self.get_namespace(),
                                             start_parameter_services=False,
                                             use_global_arguments=False)
+        # Without rclpy's default QoS-event handlers: each is one more entity that every
+        # spin_once of the loop puts in its wait set, in Python, 500 times a second.
+        quiet = {'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
         self._loop_node.create_subscription(WrenchStamped,
                                             self.resolve_topic_name(p['force_topic']),
-                                            self._on_force, qos_profile_sensor_data)
+                                            self._on_force, qos_profile_sensor_data, **quiet)
         # The e-stop too: the loop thread may run at real-time priority (loop_priority), and
         # on a busy machine the main executor's normal-priority thread can wait milliseconds.
         self._loop_node.create_subscription(Bool, self.resolve_topic_name(p['estop_topic']),
-                                            self._on_estop, LATCHED)
+                                            self._on_estop, LATCHED, **quiet)
         self._loop_executor = SingleThreadedExecutor(context=self.context)
         self._loop_executor.add_node(self._loop_node)
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)
@@ -389,6 +393,19 @@ class ForceControllerNode(Node):
     # Diagnostics and exit ----------------------------------------------------------------------
 
     def _publish_diagnostics(self) -> None:
+        if self.loop.state is LoopState.FAULT:
+            level, text = DiagnosticStatus.ERROR, f'fault: {self.loop.fault}'
+        elif self.link.state is LinkState.DISCONNECTED:
+            level, text = DiagnosticStatus.ERROR, f'motor link down: {self.link.stats.last_error}'
+        elif self.loop.state is LoopState.DISABLED:
+            level, text = DiagnosticStatus.OK, 'disabled'
+        else:
+            level, text = DiagnosticStatus.OK, 'running'
+        name = f'softgrip force_controller {self.get_name()}'
+        self._diagnostics_pub.publish_if_due(((name, bytes(level), text),),
+                                             lambda: self._diagnostics(name, level, text))
+
+    def _diagnostics(self, name: str, level: bytes, text: str) -> DiagnosticArray:
         errors = sorted(self.period_errors[-500:])
         jitter = errors[int(0.99 * (len(errors) - 1))] if errors else 0.0
         sample = self._sample
@@ -405,18 +422,9 @@ class ForceControllerNode(Node):
         # What the driver's acknowledgements held that was dropped (bad CRC, garbage, a
         # non-finite value): counted, never used.
         values.update(self._reader.parser.stats.as_dict())
-        if self.loop.state is LoopState.FAULT:
-            level, text = DiagnosticStatus.ERROR, f'fault: {self.loop.fault}'
-        elif self.link.state is LinkState.DISCONNECTED:
-            level, text = DiagnosticStatus.ERROR, f'motor link down: {self.link.stats.last_error}'
-        elif self.loop.state is LoopState.DISABLED:
-            level, text = DiagnosticStatus.OK, 'disabled'
-        else:
-            level, text = DiagnosticStatus.OK, 'running'
         msg = DiagnosticArray(header=conversions.header(self.get_clock().now().nanoseconds, ''))
-        msg.status.append(conversions.diagnostic_status(
-            f'softgrip force_controller {self.get_name()}', self.port, level, text, values))
-        self._diagnostics_pub.publish(msg)
+        msg.status.append(conversions.diagnostic_status(name, self.port, level, text, values))
+        return msg
 
     def stop_motor(self) -> None:
         """Stop the loop thread, then write a zero, unarmed command straight to the driver."""

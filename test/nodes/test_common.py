@@ -59,3 +59,27 @@ def test_diagnostics_go_out_at_once_on_a_level_change_and_else_once_a_period():
     assert gate.publish(status(DiagnosticStatus.ERROR))         # the period's beat
     assert [m.status[0].level for m in publisher.sent] == [
         DiagnosticStatus.OK, DiagnosticStatus.OK, DiagnosticStatus.ERROR, DiagnosticStatus.ERROR]
+
+
+def test_a_gated_message_is_built_only_when_it_will_be_sent():
+    sent: list[str] = []
+    built: list[float] = []
+    now = [0.0]
+
+    class Publisher:
+        def publish(self, message: str) -> None:
+            sent.append(message)
+
+    gate = DiagnosticsGate(Publisher(), period=1.0, clock=lambda: now[0])
+
+    def build() -> str:
+        built.append(now[0])
+        return f'values at {now[0]}'
+    levels = (('n', b'\x00', 'running'),)
+    for t in (0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2):
+        now[0] = t
+        gate.publish_if_due(levels, build)
+    assert built == [0.0, 1.0] and sent == ['values at 0.0', 'values at 1.0']
+    now[0] = 1.3
+    assert gate.publish_if_due((('n', b'\x02', 'fault: stale'),), build)   # a change: at once
+    assert built[-1] == 1.3

@@ -397,7 +397,11 @@ def test_closed_loop_on_the_fake_rig_steps_to_30_n_and_holds_while_f1_steps(ros,
                                                           '__node:=cl_controller'],
                                    parameter_overrides=[
                                        Parameter('motor_port', value=str(run_dir / 'motor_grasp')),
-                                       Parameter('force_topic', value='/cl_cell/force')])
+                                       Parameter('force_topic', value='/cl_cell/force'),
+                                       # As config/force_controllers.yaml ships them: 50 ms
+                                       # tripped on this process's own scheduling stalls.
+                                       Parameter('stale_timeout', value=0.1),
+                                       Parameter('loop_priority', value=40)])
         nodes.append(node)
         c = Spun(ros, node, 'cl_probe', 'none')
         c.executor.add_node(cell)
