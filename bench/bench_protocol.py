@@ -100,7 +100,7 @@ def run(repetitions: int) -> dict[str, dict]:
 
 def rows(r: dict) -> list[Row]:
     """Return the summary table's rows: each parser's slowest round against the rig's load."""
-    return [Row(4, f'{name} parser throughput, slowest round', 'B/s',
+    return [Row(4, f'{name} parser throughput, p1 of 15 rounds', 'B/s',
                 r[name]['ratio_p1'] * r[name]['load_bytes_per_s'], r[name]['load_bytes_per_s'],
                 "the rig's load", ('ratio>=', TARGET_RATIO)) for name in ('binary', 'ascii')]
 

@@ -152,6 +152,7 @@ class Listener:
         self.hops_ms: list[float] = []       # force received here to its pose received here
         self._force_received: dict[int, int] = {}
         self.jitter_ms: dict[str, list[float]] = {}
+        self.loop_priority: dict[str, str] = {}   # as each controller reports it in force
         self.events: list[str] = []
         self.window_ns: list[int] = []     # wall time: measuring from, to
         self.context = rclpy.Context()
@@ -202,9 +203,11 @@ class Listener:
             return
         for status in msg.status:
             for kv in status.values:
+                name = status.name.split()[-1]  # 'softgrip force_controller NAME'
                 if kv.key == 'period_error_p99_ms':
-                    name = status.name.split()[-1]  # 'softgrip force_controller NAME'
                     self.jitter_ms.setdefault(name, []).append(float(kv.value))
+                elif kv.key == 'loop_priority':
+                    self.loop_priority[name] = kv.value
 
     def _on_event(self, msg: String) -> None:
         kind = json.loads(msg.data).get('kind', '')
@@ -292,6 +295,8 @@ def bare_phase(seconds: float, env: dict[str, str]) -> dict:
                                if start_ns <= began and began + 1_000_000_000 <= end_ns]
                            for n in ('grasp_force_controller', 'push_force_controller')}
     result['recorder_messages'] = outputs['recorder'].get('messages', {})
+    result['loop_priority'] = {n: outputs[n].get('loop_priority')
+                               for n in ('grasp_force_controller', 'push_force_controller')}
     return result
 
 
@@ -324,6 +329,7 @@ def suite_phase(out: Path, env: dict[str, str]) -> dict:
         raise RuntimeError(f'the trial events did not open and close a window: {listener.events}')
     result = figures(watch, listener, within(imu_seconds(out / 'bag'), listener.window_ns))
     result['jitter_ms'] = listener.jitter_ms
+    result['loop_priority'] = listener.loop_priority
     result['wall_s'] = wall
     summary = json.loads((out / 'summary.json').read_text())
     result['errors_pct'] = {k: summary[k] for k in ('position_error_pct', 'angle_error_pct',

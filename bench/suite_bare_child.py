@@ -63,6 +63,16 @@ def paced(rate: float, seconds: float, step: Callable[[], None]) -> None:
         time.sleep(max(next_time - time.monotonic(), 0.0))
 
 
+def publish_paced(msg: Imu | WrenchStamped, publishers: list, rate: float,
+                  seconds: float) -> None:
+    """Stamp ``msg`` and publish it on every publisher at ``rate`` Hz for ``seconds``."""
+    def step() -> None:
+        stamp(msg)
+        for publisher in publishers:
+            publisher.publish(msg)
+    paced(rate, seconds, step)
+
+
 def spin_for(node: Node, seconds: float) -> None:
     """Spin ``node`` until ``seconds`` have passed."""
     executor = SingleThreadedExecutor()
@@ -79,12 +89,7 @@ def imu_driver(seconds: float) -> None:
                                                             '/bare/imu/data_raw')]
     msg = Imu()
     msg.orientation.w = 1.0
-
-    def step() -> None:
-        stamp(msg)
-        for pub in pubs:
-            pub.publish(msg)
-    paced(1000.0, seconds, step)
+    publish_paced(msg, pubs, 1000.0, seconds)
 
 
 def load_cell(which: str, seconds: float) -> None:
@@ -94,12 +99,7 @@ def load_cell(which: str, seconds: float) -> None:
             for t in ('force', 'raw')]
     msg = WrenchStamped()
     msg.wrench.force.x = 30.0 if which == 'grasp' else 5.0
-
-    def step() -> None:
-        stamp(msg)
-        for pub in pubs:
-            pub.publish(msg)
-    paced(80.0, seconds, step)
+    publish_paced(msg, pubs, 80.0, seconds)
 
 
 def force_controller(which: str, seconds: float) -> None:
@@ -110,10 +110,11 @@ def force_controller(which: str, seconds: float) -> None:
     node.create_subscription(WrenchStamped, f'/bare/{which}/force',
                              lambda m: latest.update(force=m.wrench.force.x), SENSOR)
     errors: list[tuple[int, float]] = []   # (wall ns, |period - T| s)
+    refused: list[str] = []
     stop = threading.Event()
 
     def loop() -> None:
-        use_fifo_priority(LOOP_PRIORITY)
+        refused.append(use_fifo_priority(LOOP_PRIORITY))
         period = 0.002
         next_tick = time.monotonic() + period
         msg = JointState(name=['setpoint', 'measured', 'command'])
@@ -134,7 +135,9 @@ def force_controller(which: str, seconds: float) -> None:
     thread.join(timeout=5)
     windows = [[errors[i][0], float(np.percentile([e for _, e in errors[i:i + 500]], 99)) * 1e3]
                for i in range(0, len(errors) - 499, 500)]
-    print(json.dumps({'period_error_p99_ms_per_second': windows}), flush=True)
+    print(json.dumps({'period_error_p99_ms_per_second': windows,
+                      'loop_priority': 0 if refused[:1] != [''] else LOOP_PRIORITY}),
+          flush=True)
 
 
 def stiffness_estimator(seconds: float) -> None:

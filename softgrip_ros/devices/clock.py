@@ -159,7 +159,7 @@ class DeviceClockMapper:
             return
         t, delay = np.array(self._points).T
         slope = 0.0
-        if t[-1] - t[0] >= MIN_DRIFT_SPAN_S:
+        if np.ptp(t) >= MIN_DRIFT_SPAN_S:
             # Sorted: a device time that stepped back a little (allowed short of a reset)
             # can append a point older than the last.
             slope = min(max(envelope_slope(sorted(self._points)), -self._max_drift),

@@ -165,7 +165,8 @@ class DiagnosticsGate:
         levels = tuple((s.name, bytes(s.level), s.message) for s in message.status)
         return self.publish_if_due(levels, lambda: message)
 
-    def publish_if_due(self, levels: tuple, build: Callable[[], Any]) -> bool:
+    def publish_if_due(self, levels: tuple[tuple[str, bytes, str], ...],
+                       build: Callable[[], Any]) -> bool:
         """Publish ``build()`` if due by its ``levels`` ((name, level, message) per status).
 
         For a node whose checks share the interpreter with a real-time loop: the message,

@@ -116,16 +116,19 @@ class ForceControllerNode(Node):
                                             namespace=self.get_namespace(),
                                             start_parameter_services=False,
                                             use_global_arguments=False)
-        # Without rclpy's default QoS-event handlers: each is one more entity that every
-        # spin_once of the loop puts in its wait set, in Python, 500 times a second.
-        quiet = {'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
-        self._loop_node.create_subscription(WrenchStamped,
-                                            self.resolve_topic_name(p['force_topic']),
-                                            self._on_force, qos_profile_sensor_data, **quiet)
         # The e-stop too: the loop thread may run at real-time priority (loop_priority), and
         # on a busy machine the main executor's normal-priority thread can wait milliseconds.
+        # Created first, so it comes first among the callbacks ready at once. It keeps rclpy's
+        # QoS-event handlers: an e-stop publisher that cannot match must be reported.
         self._loop_node.create_subscription(Bool, self.resolve_topic_name(p['estop_topic']),
-                                            self._on_estop, LATCHED, **quiet)
+                                            self._on_estop, LATCHED)
+        # The force topic without them: each is one more entity that every spin_once of the
+        # loop puts in its wait set, in Python, 500 times a second.
+        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self._loop_node.create_subscription(WrenchStamped,
+                                            self.resolve_topic_name(p['force_topic']),
+                                            self._on_force, qos_profile_sensor_data,
+                                            event_callbacks=quiet)
         self._loop_executor = SingleThreadedExecutor(context=self.context)
         self._loop_executor.add_node(self._loop_node)
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)

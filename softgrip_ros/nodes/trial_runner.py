@@ -182,31 +182,38 @@ class RosRig:
         self._events.publish(String(data=json.dumps({'time': time.time(), **payload})))
 
     def _call(self, client: Any, request: Any, timeout: float,
-              resend_every: float | None = None) -> Any:
+              resend_every: float | None = None, resends: int = 2) -> Any:
         """Call a service; None without an answer within ``timeout``.
 
         ``resend_every`` (for idempotent requests only) sends the request again while no
         answer has come: with Fast DDS a client that calls as soon as it has discovered the
         service can lose the response (the server's writer has not yet matched the client's
         response reader, and rmw_fastrtps waits only briefly for it), and on a loaded machine
-        that wait runs out. A resent request is answered once the match exists.
+        that wait runs out. A resent request is answered once the match exists. At most
+        ``resends`` more are sent: each one that arrives is work for the server.
         """
         if not client.wait_for_service(timeout_sec=timeout):
             return None
         deadline = time.monotonic() + timeout
         futures = [client.call_async(request)]
         sent = time.monotonic()
-        while time.monotonic() < deadline:
-            done = next((f for f in futures if f.done()), None)
-            if done is not None:
-                return done.result()
-            if resend_every is not None and time.monotonic() - sent >= resend_every:
-                futures.append(client.call_async(request))
-                sent = time.monotonic()
-            time.sleep(0.01)
-        for future in futures:
-            client.remove_pending_request(future)
-        return None
+        try:
+            while time.monotonic() < deadline:
+                done = next((f for f in futures if f.done()), None)
+                if done is not None:
+                    return done.result()
+                if (resend_every is not None and len(futures) <= resends
+                        and time.monotonic() - sent >= resend_every):
+                    futures.append(client.call_async(request))
+                    sent = time.monotonic()
+                time.sleep(0.01)
+            return None
+        finally:
+            # The lost ones would wait in the client for ever: rclpy forgets a request only
+            # when it is answered.
+            for future in futures:
+                if not future.done():
+                    client.remove_pending_request(future)
 
     def configure(self, configuration: Configuration, rig_text: str) -> None:
         """Bring the fake suite up with the configuration, or ask the operator to fit it."""

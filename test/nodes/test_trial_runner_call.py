@@ -46,6 +46,13 @@ def test_a_lost_response_is_recovered_by_sending_again():
     client = LossyClient(lost=1)
     assert RosRig._call(None, client, 'set', 2.0, resend_every=0.1) == 'answer to set'
     assert client.sent == 2
+    assert client.removed == 1   # the lost one is not left pending in the client
+
+
+def test_resending_stops_after_its_limit():
+    client = LossyClient(lost=10)
+    assert RosRig._call(None, client, 'set', 0.5, resend_every=0.05, resends=2) is None
+    assert client.sent == 3 and client.removed == 3
 
 
 def test_without_resending_a_lost_response_times_out_and_is_forgotten():
