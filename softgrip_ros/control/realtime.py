@@ -5,8 +5,10 @@ milliseconds late whenever every core is busy: the scheduler's fairness is not a
 Under SCHED_FIFO the loop's thread preempts every normal thread when its timer fires, which
 is what a control loop needs and what ros2_control-style drivers ask for. Linux grants it to
 root, to CAP_SYS_NICE, or to users with an ``rtprio`` limit (``/etc/security/limits.conf``);
-elsewhere the loop runs at normal priority and says so once. The kernel's real-time throttling
-(``sched_rt_runtime_us``, 95 % by default) keeps a runaway thread from locking the machine.
+elsewhere the loop runs at normal priority and says so once. The loop sleeps between ticks;
+were it ever to run away, the kernel's real-time throttling (``sched_rt_runtime_us``, 95 % by
+default, -1 turns it off) still leaves other threads a share of each core, and the motor
+driver's own command timeout zeroes the motor whenever commands stop.
 """
 
 from __future__ import annotations

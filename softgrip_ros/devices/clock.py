@@ -194,10 +194,8 @@ def envelope_slope(points: Sequence[tuple[float, float]]) -> float:
     if len(hull) < 2:
         return 0.0
     mean_t = sum(p[0] for p in points) / len(points)
-    for (t0, d0), (t1, d1) in zip(hull, hull[1:]):
-        if t1 >= mean_t:
-            return (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
-    (t0, d0), (t1, d1) = hull[-2], hull[-1]
+    # The hull ends at the latest point, at or after the mean: some edge spans the mean.
+    (t0, d0), (t1, d1) = next((a, b) for a, b in zip(hull, hull[1:]) if b[0] >= mean_t)
     return (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
 
 
