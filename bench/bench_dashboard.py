@@ -16,7 +16,6 @@ without the take-the-newest design), bench/dashboard_child.py.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 import re
 import signal
@@ -37,14 +36,7 @@ TARGET_RATIO = 0.25
 CHILD = str(Path(__file__).with_name('dashboard_child.py'))
 NODES = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
          'grasp_force_controller', 'push_force_controller', 'stiffness_estimator')
-TICK = os.sysconf('SC_CLK_TCK')
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'test'))
-
-
-def cpu_seconds(pid: int) -> float:
-    """Return a process's user + system CPU time so far (s)."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK
 
 
 class StreamReader(threading.Thread):
@@ -73,7 +65,7 @@ def chromium_cpu() -> float:
     for entry in Path('/proc').iterdir():
         try:
             if entry.name.isdigit() and 'chrom' in (entry / 'comm').read_text():
-                total += cpu_seconds(int(entry.name))
+                total += common.cpu_seconds(int(entry.name))
         except OSError:
             pass   # it exited meanwhile
     return total
@@ -105,12 +97,12 @@ def drive(env: dict[str, str], seconds: float) -> subprocess.Popen:
 
 def measure(pids: dict[str, int], windows: int) -> dict[str, list[float]]:
     """Return each process's CPU (cores) per one-second window."""
-    before = {name: cpu_seconds(pid) for name, pid in pids.items()}
+    before = {name: common.cpu_seconds(pid) for name, pid in pids.items()}
     shares: dict[str, list[float]] = {name: [] for name in pids}
     for _ in range(windows):
         start = time.monotonic()
         time.sleep(1.0)
-        now = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        now = {name: common.cpu_seconds(pid) for name, pid in pids.items()}
         elapsed = time.monotonic() - start
         for name in pids:
             shares[name].append((now[name] - before[name]) / elapsed)

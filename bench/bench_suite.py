@@ -54,26 +54,11 @@ CHILD = str(Path(__file__).with_name('suite_bare_child.py'))
 TWINS = ('recorder', 'stiffness_estimator', 'grasp_force_controller', 'push_force_controller',
          'grasp_load_cell', 'push_load_cell', 'imu_driver')
 RUNNER = 'trial_runner'   # the `softgrip trial run` process: the runner and the recorder
-CLOCK_TICK = os.sysconf('SC_CLK_TCK')
-PAGE_KB = os.sysconf('SC_PAGE_SIZE') // 1024
 TARGET_LATENCY_P99_MS = 3.0     # issue 9, now through the whole suite
 TARGET_IMU_SHARE = 0.995        # issue 6
 TARGET_JITTER_MS = 0.5          # issue 8
 TARGET_DEMO_S = 180.0           # issue 10
 PAPER_POSITION_PCT, PAPER_ANGLE_PCT = 9.0, 5.58
-
-
-def cpu_seconds(pid: int) -> float:
-    """Return a process's user + system CPU time so far (s)."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICK
-
-
-def rss_mb(pid: int) -> float:
-    """Return a process's resident memory (MB)."""
-    with open(f'/proc/{pid}/statm') as f:
-        return int(f.read().split()[1]) * PAGE_KB / 1024.0
 
 
 def suite_processes(parent: int) -> dict[str, int]:
@@ -122,7 +107,7 @@ class Watch:
             was_measuring = self.measuring.is_set()
             for name, pid in self.processes().items():
                 try:
-                    used, memory = cpu_seconds(pid), rss_mb(pid)
+                    used, memory = common.cpu_seconds(pid), common.rss_mb(pid)
                 except (OSError, ValueError, IndexError):
                     continue
                 before = last.get(pid)

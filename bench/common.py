@@ -9,6 +9,9 @@ from pathlib import Path
 import threading
 import time
 
+CLOCK_TICK = os.sysconf('SC_CLK_TCK')
+PAGE_KB = os.sysconf('SC_PAGE_SIZE') // 1024
+
 
 def parser(description: str) -> argparse.ArgumentParser:
     """Return an argument parser with the --json option every benchmark takes."""
@@ -27,6 +30,19 @@ def write_json(path: Path | None, results: dict) -> None:
 def verdict(met: bool) -> str:
     """Return the printed verdict of a target."""
     return 'yes' if met else 'NO'
+
+
+def cpu_seconds(pid: int) -> float:
+    """Return a process's user + system CPU time so far (s), from /proc/<pid>/stat."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()   # the command may hold spaces
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICK
+
+
+def rss_mb(pid: int) -> float:
+    """Return a process's resident memory (MB), from /proc/<pid>/statm."""
+    with open(f'/proc/{pid}/statm') as f:
+        return int(f.read().split()[1]) * PAGE_KB / 1024.0
 
 
 def local_ros(default_domain: str) -> dict[str, str]:
