@@ -8,7 +8,10 @@ whole number where a float is declared (``rate: 500`` in YAML), as users expect.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+import faulthandler
+import signal
 import sys
 import threading
 import time
@@ -30,6 +33,11 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+#: Seconds a node's teardown may take after its devices are let go (the longest of those is a
+#: reader thread's 2 s join): then the process dumps where it is stuck and exits 1.
+TEARDOWN_BOUND_S = 10.0
+
+
 def _one_line(exc: Exception) -> str:
     # rcl appends where in its C sources it failed (", at /project/src/..."): not for users.
     return str(exc).split(', at /')[0].replace('\n', ' ')
@@ -40,7 +48,9 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
 
     A user's mistake (a parameter, a params file, a calibration or rig file) exits 1 with one
     line on stderr, never a traceback; the node is destroyed on every way out, so its threads
-    are joined and its devices released. One executor thread: rclpy's MultiThreadedExecutor
+    are joined and its devices released (a force controller's motor zeroed first). That
+    teardown is not cut short by a second Ctrl-C and cannot hang: see :func:`teardown_guard`.
+    One executor thread: rclpy's MultiThreadedExecutor
     costs enough here to delay a force sample by tens of milliseconds in a busy process (more
     than the force loop's stale timeout), so a service that waits for samples (a calibration,
     bounded to 120 s) holds the node's other callbacks meanwhile; the readers and the force
@@ -69,9 +79,42 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
         raise SystemExit(1) from None
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        with teardown_guard():
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+
+
+@contextmanager
+def teardown_guard(bound_s: float = TEARDOWN_BOUND_S) -> Iterator[None]:
+    """Run a node's teardown uninterruptible by signals, and bounded to ``bound_s``.
+
+    A second Ctrl-C (or a SIGTERM) while a node tears down would raise KeyboardInterrupt in
+    the middle of it, perhaps before a controller's zero command is written; from here on both
+    are ignored. In exchange the teardown is bounded: Fast DDS 2.14 can deadlock destroying a
+    participant that has a discovery callback in flight (docs/FAULTS.md), and a process stuck
+    there could then be ended only by SIGKILL. faulthandler's watchdog is a C thread, so it
+    fires even while the stuck call holds the GIL: it prints every thread's stack and exits 1.
+    Both are undone on the way out, for a caller that goes on (a test calling ``main()``).
+    """
+    previous = {}
+    if threading.current_thread() is threading.main_thread():  # else its caller owns signals
+        for number in (signal.SIGINT, signal.SIGTERM):
+            previous[number] = signal.signal(number, signal.SIG_IGN)
+    try:
+        # The real stderr: the watchdog writes to a file descriptor, which a replaced
+        # sys.stderr (pytest's capture) may not have.
+        faulthandler.dump_traceback_later(bound_s, exit=True, file=sys.__stderr__)
+        armed = True
+    except (AttributeError, ValueError, OSError):
+        armed = False  # no stderr at all: teardown goes unbounded, as it would without this
+    try:
+        yield
+    finally:
+        if armed:
+            faulthandler.cancel_dump_traceback_later()
+        for number, handler in previous.items():
+            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
 
 
 class Declarer:

@@ -24,6 +24,12 @@ from softgrip_ros.resources import config_file
 PR_SET_PDEATHSIG = 1     # linux/prctl.h
 #: Ports the fake rig makes, in the order it makes them; the last one marks it ready.
 PORTS = ('imu', 'load_cell_grasp', 'load_cell_push', 'motor_grasp', 'motor_push')
+#: The order :meth:`FakeSuite.stop` stops nodes in.
+STOP_ORDER = ('grasp_force_controller', 'push_force_controller', 'stiffness_estimator',
+              'imu_driver', 'grasp_load_cell', 'push_load_cell', 'fake_rig')
+#: Pause around each node's exit in :meth:`FakeSuite.stop`: time for the others to process the
+#: discovery messages of the one that just left (milliseconds on this machine).
+STOP_SETTLE_S = 0.1
 ESTIMATOR_REMAPS = ('grasp_force:=/grasp_load_cell/force',
                     'external_force:=/push_load_cell/force')
 
@@ -171,22 +177,32 @@ class FakeSuite:
         """Return the nodes whose process has exited."""
         return [name for name, entry in self.processes.items() if not entry.running()]
 
-    def stop(self, timeout: float = 20.0) -> dict[str, int | None]:
-        """SIGINT every node (the rig last), wait, SIGKILL stragglers; return exit codes."""
-        order = [n for n in self.processes if n != 'fake_rig'] + (
-            ['fake_rig'] if 'fake_rig' in self.processes else [])
-        for name in order:
-            entry = self.processes[name]
-            if entry.running():
-                entry.process.send_signal(signal.SIGINT)
+    def stop(self, timeout: float = 15.0) -> dict[str, int | None]:
+        """SIGINT the nodes one at a time; SIGKILL a straggler; return exit codes.
+
+        The controllers go first (each zeroes its motor while its load cell still reads), the
+        fake rig last.
+
+        One at a time because Fast DDS 2.14 can deadlock while it destroys a participant that
+        has a discovery callback in flight (gdb on a stuck node: ``destroy_participant`` spinning
+        in ``DomainParticipant::set_listener`` while a receive thread waits in
+        ``onReaderDiscovery``). Seven participants leaving at once keep each other's discovery
+        busy, and about one stop in 40 hung; one leaving at a time gives the others nothing to
+        discover while they go. ``timeout`` bounds each node's exit.
+        """
+        order = sorted(self.processes, key=lambda n: STOP_ORDER.index(n)
+                       if n in STOP_ORDER else len(STOP_ORDER) - 1)
         codes: dict[str, int | None] = {}
-        deadline = time.monotonic() + timeout
+        time.sleep(STOP_SETTLE_S)  # what the caller's own nodes just did reaches the suite first
         for name in order:
             process = self.processes[name].process
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
             try:
-                codes[name] = process.wait(timeout=max(deadline - time.monotonic(), 0.1))
+                codes[name] = process.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
                 codes[name] = None
+            time.sleep(STOP_SETTLE_S)  # its goodbye is read by the rest before the next goes
         return codes

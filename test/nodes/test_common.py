@@ -1,4 +1,4 @@
-"""The shell's shared pieces: the sample handover, and the diagnostics gate."""
+"""The shell's shared pieces: the sample handover, the diagnostics gate, the teardown guard."""
 
 from __future__ import annotations
 
@@ -83,3 +83,37 @@ def test_a_gated_message_is_built_only_when_it_will_be_sent():
     now[0] = 1.3
     assert gate.publish_if_due((('n', b'\x02', 'fault: stale'),), build)   # a change: at once
     assert built[-1] == 1.3
+
+
+TEARDOWN_CHILD = """
+import os, signal, sys, time
+from softgrip_ros.nodes._common import teardown_guard
+with teardown_guard(float(sys.argv[1])):
+    os.kill(os.getpid(), signal.SIGINT)   # ignored in the guard: no KeyboardInterrupt
+    os.kill(os.getpid(), signal.SIGTERM)  # nor an end by SIGTERM
+    time.sleep(float(sys.argv[2]))        # a teardown that takes this long
+print('handlers', signal.getsignal(signal.SIGINT) is signal.default_int_handler,
+      signal.getsignal(signal.SIGTERM) == signal.SIG_DFL, flush=True)
+"""
+
+
+def test_a_teardown_ignores_signals_and_gives_the_handlers_back():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, '-c', TEARDOWN_CHILD, '30', '0.3'],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == 'handlers True True'
+
+
+def test_a_teardown_that_hangs_dumps_its_stacks_and_exits_1():
+    import subprocess
+    import sys
+
+    # A teardown that would take an hour (a middleware deadlock) ends at the bound instead.
+    done = subprocess.run([sys.executable, '-c', TEARDOWN_CHILD, '0.5', '3600'],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1
+    assert 'Timeout (0:00:00.500000)!' in done.stderr and '<module>' in done.stderr, done.stderr
+    assert 'handlers' not in done.stdout

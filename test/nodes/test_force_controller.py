@@ -341,8 +341,11 @@ def test_bad_parameters_are_one_line_errors(ros, params, message):
     assert '\n' not in str(caught.value)
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_leaves_a_zero_command_as_the_last_bytes_on_the_motor_pty(ros, tmp_path, sig):
+@pytest.mark.parametrize('sig, twice', [(signal.SIGINT, False), (signal.SIGTERM, False),
+                                        (signal.SIGINT, True)])
+def test_a_signal_leaves_a_zero_command_as_the_last_bytes_on_the_motor_pty(ros, tmp_path, sig,
+                                                                            twice):
+    # twice: an impatient second Ctrl-C while the node tears down must not cut it short.
     motor = MotorEnd(tmp_path)
     probe = rclpy.create_node('signal_probe', context=ros)
     sensor = Sensor(probe, '/sig/force')
@@ -360,6 +363,11 @@ def test_a_signal_leaves_a_zero_command_as_the_last_bytes_on_the_motor_pty(ros, 
         enable(probe, '/sig_controller/enable')
         assert wait_for(lambda: any(c.armed and c.drive > 0.1 for c in motor.commands))
         process.send_signal(sig)
+        if twice:
+            # Into the teardown, once it has written its zero: without the guard the second
+            # signal's KeyboardInterrupt ends the process there, exit -2 and rclpy unreleased.
+            assert wait_for(lambda: not motor.commands[-1].armed, 10)
+            process.send_signal(sig)
         output, _ = process.communicate(timeout=30)
         time.sleep(0.2)  # the last bytes through the pty to the reader
         assert process.returncode == 0, output
