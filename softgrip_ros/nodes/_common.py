@@ -33,9 +33,12 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-#: Seconds a node's teardown may take after its devices are let go (the longest of those is a
-#: reader thread's 2 s join): then the process dumps where it is stuck and exits 1.
-TEARDOWN_BOUND_S = 10.0
+#: Seconds a node's whole teardown may take (its own joins add up to 6 s at most, the
+#: estimator's): then the process dumps where it is stuck and exits 1.
+TEARDOWN_BOUND_S = 12.0
+#: The signals that stop a node; after the first, both are ignored.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_tearing_down = threading.Event()
 
 
 def _one_line(exc: Exception) -> str:
@@ -49,18 +52,51 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
     A user's mistake (a parameter, a params file, a calibration or rig file) exits 1 with one
     line on stderr, never a traceback; the node is destroyed on every way out, so its threads
     are joined and its devices released (a force controller's motor zeroed first). That
-    teardown is not cut short by a second Ctrl-C and cannot hang: see :func:`teardown_guard`.
-    One executor thread: rclpy's MultiThreadedExecutor
-    costs enough here to delay a force sample by tens of milliseconds in a busy process (more
-    than the force loop's stale timeout), so a service that waits for samples (a calibration,
-    bounded to 120 s) holds the node's other callbacks meanwhile; the readers and the force
-    loop run in threads of their own and go on.
+    teardown is not cut short by a second Ctrl-C (:func:`_on_stop_signal`) and cannot hang
+    (:func:`teardown_guard`).
+
+    One executor thread: rclpy's MultiThreadedExecutor costs enough here to delay a force
+    sample by tens of milliseconds in a busy process (more than the force loop's stale
+    timeout), so a service that waits for samples (a calibration, bounded to 120 s) holds the
+    node's other callbacks meanwhile; the readers and the force loop run in threads of their
+    own and go on.
     """
+    previous = {}
+    if threading.current_thread() is threading.main_thread():  # else its caller owns signals
+        # Before rclpy.init: rclpy's own handler (which shuts the context down, waking the
+        # executor) then chains to this one.
+        previous = {number: signal.signal(number, _on_stop_signal) for number in STOP_SIGNALS}
+    try:
+        _run_node(name, make_node, args)
+    finally:
+        # For a caller that goes on (a test calling main()): Python's handlers as they were.
+        for number, handler in previous.items():
+            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
+        _tearing_down.clear()
+
+
+def _on_stop_signal(number: int, frame: object) -> None:
+    """Stop the node on the first SIGINT or SIGTERM; ignore every later one.
+
+    Both signals are ignored from the first on, so an impatient second Ctrl-C cannot raise
+    KeyboardInterrupt in the middle of the teardown the first one started (perhaps before a
+    controller's zero command is written). Signals that arrive together are delivered here
+    once. In a teardown begun another way (an error) the node is stopping already: no raise.
+    """
+    for stop_signal in STOP_SIGNALS:
+        signal.signal(stop_signal, signal.SIG_IGN)
+    if not _tearing_down.is_set():
+        raise KeyboardInterrupt
+
+
+def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) -> None:
     try:
         rclpy.init(args=args)
     except RuntimeError as exc:  # rclpy's RCLError: unparsable --ros-args or params file
         print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
         raise SystemExit(1) from None
+    except KeyboardInterrupt:
+        raise SystemExit(130) from None  # Ctrl-C before there was a node: nothing to undo
     node = None
     try:
         node = make_node()
@@ -79,7 +115,7 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
         raise SystemExit(1) from None
     finally:
-        with teardown_guard():
+        with teardown_guard(TEARDOWN_BOUND_S):
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
@@ -87,34 +123,28 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
 
 @contextmanager
 def teardown_guard(bound_s: float = TEARDOWN_BOUND_S) -> Iterator[None]:
-    """Run a node's teardown uninterruptible by signals, and bounded to ``bound_s``.
+    """Run a node's teardown bounded to ``bound_s``, and marked as begun for the signals.
 
-    A second Ctrl-C (or a SIGTERM) while a node tears down would raise KeyboardInterrupt in
-    the middle of it, perhaps before a controller's zero command is written; from here on both
-    are ignored. In exchange the teardown is bounded: Fast DDS 2.14 can deadlock destroying a
-    participant that has a discovery callback in flight (docs/FAULTS.md), and a process stuck
-    there could then be ended only by SIGKILL. faulthandler's watchdog is a C thread, so it
-    fires even while the stuck call holds the GIL: it prints every thread's stack and exits 1.
-    Both are undone on the way out, for a caller that goes on (a test calling ``main()``).
+    Fast DDS 2.14 can deadlock destroying a participant that has a discovery callback in
+    flight (docs/FAULTS.md); a process stuck there, its stop signals ignored, could then be
+    ended only by SIGKILL. faulthandler's watchdog is a C thread, so it fires even while the
+    stuck call holds the GIL: it prints every thread's stack and exits 1. Without a file
+    descriptor to print to (no stderr at all) the teardown goes unbounded, as it was before.
     """
-    previous = {}
-    if threading.current_thread() is threading.main_thread():  # else its caller owns signals
-        for number in (signal.SIGINT, signal.SIGTERM):
-            previous[number] = signal.signal(number, signal.SIG_IGN)
-    try:
-        # The real stderr: the watchdog writes to a file descriptor, which a replaced
-        # sys.stderr (pytest's capture) may not have.
-        faulthandler.dump_traceback_later(bound_s, exit=True, file=sys.__stderr__)
-        armed = True
-    except (AttributeError, ValueError, OSError):
-        armed = False  # no stderr at all: teardown goes unbounded, as it would without this
+    _tearing_down.set()
+    # The real stderr: the watchdog writes to a file descriptor, which a replaced sys.stderr
+    # (pytest's capture) may not have.
+    armed = sys.__stderr__ is not None
+    if armed:
+        try:
+            faulthandler.dump_traceback_later(bound_s, exit=True, file=sys.__stderr__)
+        except (AttributeError, ValueError, OSError, RuntimeError):
+            armed = False
     try:
         yield
     finally:
         if armed:
             faulthandler.cancel_dump_traceback_later()
-        for number, handler in previous.items():
-            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
 
 
 class Declarer:

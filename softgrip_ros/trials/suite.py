@@ -187,11 +187,12 @@ class FakeSuite:
         has a discovery callback in flight (gdb on a stuck node: ``destroy_participant`` spinning
         in ``DomainParticipant::set_listener`` while a receive thread waits in
         ``onReaderDiscovery``). Seven participants leaving at once keep each other's discovery
-        busy, and about one stop in 40 hung; one leaving at a time gives the others nothing to
-        discover while they go. ``timeout`` bounds each node's exit.
+        busy (2 stuck nodes in about 100 such stops here); one leaving at a time gives the
+        others nothing to discover while they go. ``timeout`` bounds each node's exit (a stuck
+        node's own watchdog ends it sooner, ``nodes/_common.teardown_guard``).
         """
-        order = sorted(self.processes, key=lambda n: STOP_ORDER.index(n)
-                       if n in STOP_ORDER else len(STOP_ORDER) - 1)
+        order = sorted(self.processes, key=lambda n: (
+            n == 'fake_rig', STOP_ORDER.index(n) if n in STOP_ORDER else len(STOP_ORDER)))
         codes: dict[str, int | None] = {}
         time.sleep(STOP_SETTLE_S)  # what the caller's own nodes just did reaches the suite first
         for name in order:

@@ -85,35 +85,63 @@ def test_a_gated_message_is_built_only_when_it_will_be_sent():
     assert built[-1] == 1.3
 
 
+
 TEARDOWN_CHILD = """
-import os, signal, sys, time
-from softgrip_ros.nodes._common import teardown_guard
-with teardown_guard(float(sys.argv[1])):
-    os.kill(os.getpid(), signal.SIGINT)   # ignored in the guard: no KeyboardInterrupt
-    os.kill(os.getpid(), signal.SIGTERM)  # nor an end by SIGTERM
-    time.sleep(float(sys.argv[2]))        # a teardown that takes this long
+import signal, sys, time
+import rclpy.node
+from softgrip_ros.nodes import _common
+
+class SlowToStop(rclpy.node.Node):
+    def __init__(self):
+        super().__init__('slow_to_stop')
+        print('up', flush=True)
+
+    def destroy_node(self):
+        print('tearing down', flush=True)
+        time.sleep(float(sys.argv[2]))
+        print('destroyed', flush=True)
+        super().destroy_node()
+
+_common.TEARDOWN_BOUND_S = float(sys.argv[1])
+_common.run_node('slow', SlowToStop)
 print('handlers', signal.getsignal(signal.SIGINT) is signal.default_int_handler,
       signal.getsignal(signal.SIGTERM) == signal.SIG_DFL, flush=True)
+time.sleep(float(sys.argv[1]) + 0.5)  # a watchdog left armed would end the process here
 """
 
 
-def test_a_teardown_ignores_signals_and_gives_the_handlers_back():
+def _start_and_interrupt(bound_s: float, teardown_s: float):
+    import signal
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, '-c', TEARDOWN_CHILD, '30', '0.3'],
-                          capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == 'handlers True True'
+    child = subprocess.Popen([sys.executable, '-c', TEARDOWN_CHILD, str(bound_s),
+                              str(teardown_s)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    lines = []
+    for wanted in ('up', 'tearing down'):
+        while (line := child.stdout.readline().strip()) != wanted:
+            assert line or child.poll() is None, (lines, child.stderr.read())
+            lines.append(line)
+        lines.append(line)
+        if wanted == 'up':
+            child.send_signal(signal.SIGINT)
+    # The impatient user: more signals while the node tears down.
+    child.send_signal(signal.SIGINT)
+    child.send_signal(signal.SIGTERM)
+    out, err = child.communicate(timeout=60)
+    return child.returncode, '\n'.join(lines) + '\n' + out, err
+
+
+def test_signals_during_a_teardown_are_ignored_and_the_handlers_given_back():
+    code, out, err = _start_and_interrupt(bound_s=5.0, teardown_s=1.0)
+    assert code == 0, (out, err)
+    assert 'destroyed' in out and 'handlers True True' in out, (out, err)
 
 
 def test_a_teardown_that_hangs_dumps_its_stacks_and_exits_1():
-    import subprocess
-    import sys
-
     # A teardown that would take an hour (a middleware deadlock) ends at the bound instead.
-    done = subprocess.run([sys.executable, '-c', TEARDOWN_CHILD, '0.5', '3600'],
-                          capture_output=True, text=True, timeout=60)
-    assert done.returncode == 1
-    assert 'Timeout (0:00:00.500000)!' in done.stderr and '<module>' in done.stderr, done.stderr
-    assert 'handlers' not in done.stdout
+    code, out, err = _start_and_interrupt(bound_s=1.0, teardown_s=3600.0)
+    assert code == 1, (out, err)
+    assert 'Timeout (0:00:01)!' in err and 'destroy_node' in err, err
+    assert 'destroyed' not in out
