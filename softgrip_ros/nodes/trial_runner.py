@@ -339,7 +339,12 @@ class RosRig:
             return False
 
     def enable(self, controller: str) -> None:
-        """Enable a controller, trying again until it holds for SETTLE s unfaulted."""
+        """Enable a controller, trying again until it holds for SETTLE s unfaulted.
+
+        Only this controller's own fault means trying again. The other one faulting meanwhile
+        (it was enabled first) is a trip: the configuration starts again, as for any trip;
+        re-enabling this one could never clear it, and once did so for the whole timeout.
+        """
         deadline = time.monotonic() + ENABLE_TIMEOUT
         answers: list[str] = []
         while time.monotonic() < deadline:
@@ -348,8 +353,14 @@ class RosRig:
                 answers.append(answer.message)
                 if answer.success:
                     time.sleep(SETTLE)
-                    if not self.fault():
+                    with self._lock:
+                        own = self._faults.get(controller, '')
+                    if not own:
+                        fault = self.fault()
+                        if fault:
+                            raise TrippedError(f'a controller faulted: {fault}')
                         return
+                    answers.append(f'tripped: {own}')
             time.sleep(0.2)
         raise TrialError(f'{CONTROLLERS[controller]} could not be enabled in '
                          f'{ENABLE_TIMEOUT:.0f} s: {answers[-1] if answers else "no service"}')

@@ -87,7 +87,12 @@ def enable(probe, service: str, timeout: float = 30.0, settle: float = 0.5) -> l
 
     def enabled() -> bool:
         future = client.call_async(SetBool.Request(data=True))
-        assert wait_for(future.done)
+        if not wait_for(future.done, 5):
+            # Fast DDS can lose the response to a call made as the service is discovered;
+            # enabling is idempotent, so ask again, as the trial runner does.
+            client.remove_pending_request(future)
+            answers.append('no answer in 5 s: asking again')
+            return False
         answers.append(future.result().message)
         if future.result().success:
             seen = len(faults)

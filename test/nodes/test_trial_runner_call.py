@@ -1,4 +1,4 @@
-"""RosRig._call: an idempotent request is sent again while its answer is missing.
+"""RosRig._call resends idempotent requests; RosRig.enable tells its own fault from a trip.
 
 With Fast DDS a client that calls as soon as the service is discovered can lose the response;
 the trial runner then waited its whole timeout and reported the estimator as not running.
@@ -59,3 +59,52 @@ def test_without_resending_a_lost_response_times_out_and_is_forgotten():
     client = LossyClient(lost=1)
     assert RosRig._call(None, client, 'enable', 0.3) is None
     assert client.sent == 1 and client.removed == 1
+
+
+class EnableStub:
+    """Stands in for a RosRig whose controllers answer every enable with success."""
+
+    def __init__(self, faults: dict[str, str]) -> None:
+        import threading
+
+        from softgrip_ros.nodes.trial_runner import GRASP, PUSH
+
+        self._lock = threading.Lock()
+        self._faults = dict(faults)
+        self._enable = {GRASP: 'grasp client', PUSH: 'push client'}
+        self.calls: list[str] = []
+
+    def _call(self, client: str, request: object, timeout: float) -> object:
+        from types import SimpleNamespace
+
+        self.calls.append(client)
+        return SimpleNamespace(success=True, message='enabled: the command ramps from zero')
+
+    def fault(self) -> str:
+        return RosRig.fault(self)
+
+
+def test_the_other_controller_faulting_during_an_enable_is_a_trip_not_a_timeout():
+    import pytest
+
+    from softgrip_ros.nodes.trial_runner import GRASP, PUSH, TrippedError
+
+    # Grasp was enabled first and tripped while push settled: re-enabling push cannot clear
+    # that, so the configuration must start again (it once spun here for the whole timeout).
+    rig = EnableStub({GRASP: 'force data stale: 0.102 s old', PUSH: ''})
+    with pytest.raises(TrippedError, match='grasp_force_controller: force data stale'):
+        RosRig.enable(rig, PUSH)
+    assert rig.calls == ['push client']
+
+
+def test_a_controller_that_keeps_its_own_fault_is_tried_again_then_reported(monkeypatch):
+    import pytest
+
+    from softgrip_ros.nodes import trial_runner
+    from softgrip_ros.nodes.trial_runner import GRASP, PUSH, TrialError
+
+    monkeypatch.setattr(trial_runner, 'ENABLE_TIMEOUT', 1.5)
+    rig = EnableStub({GRASP: '', PUSH: 'force data stale'})
+    with pytest.raises(TrialError, match='push_force_controller could not be enabled.*tripped'):
+        RosRig.enable(rig, PUSH)
+    assert len(rig.calls) >= 2 and set(rig.calls) == {'push client'}
