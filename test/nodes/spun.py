@@ -76,6 +76,8 @@ def enable(probe, service: str, timeout: float = 30.0, settle: float = 0.5) -> l
     from std_msgs.msg import String
     from std_srvs.srv import SetBool
 
+    from softgrip_ros.nodes.trial_runner import RosRig
+
     client = probe.create_client(SetBool, service)
     assert client.wait_for_service(timeout_sec=timeout)
     faults: list[str] = []
@@ -86,15 +88,14 @@ def enable(probe, service: str, timeout: float = 30.0, settle: float = 0.5) -> l
     answers: list[str] = []
 
     def enabled() -> bool:
-        future = client.call_async(SetBool.Request(data=True))
-        if not wait_for(future.done, 5):
-            # Fast DDS can lose the response to a call made as the service is discovered;
-            # enabling is idempotent, so ask again, as the trial runner does.
-            client.remove_pending_request(future)
-            answers.append('no answer in 5 s: asking again')
+        # Enabling is idempotent: the trial runner's call sends it again while a response is
+        # missing (Fast DDS can lose one to a call made as the service is discovered).
+        answer = RosRig._call(None, client, SetBool.Request(data=True), 15.0, resend_every=5.0)
+        if answer is None:
+            answers.append('no answer in 15 s')
             return False
-        answers.append(future.result().message)
-        if future.result().success:
+        answers.append(answer.message)
+        if answer.success:
             seen = len(faults)
             time.sleep(settle)
             if not any(faults[seen:]):

@@ -85,7 +85,6 @@ def test_a_gated_message_is_built_only_when_it_will_be_sent():
     assert built[-1] == 1.3
 
 
-
 TEARDOWN_CHILD = """
 import signal, sys, time
 import rclpy.node

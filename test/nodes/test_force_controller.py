@@ -364,8 +364,9 @@ def test_a_signal_leaves_a_zero_command_as_the_last_bytes_on_the_motor_pty(ros, 
         assert wait_for(lambda: any(c.armed and c.drive > 0.1 for c in motor.commands))
         process.send_signal(sig)
         if twice:
-            # Into the teardown, once it has written its zero: without the guard the second
-            # signal's KeyboardInterrupt ends the process there, exit -2 and rclpy unreleased.
+            # Into the teardown, once it has written its zero: were the first signal not to
+            # make the node ignore the rest, the second's KeyboardInterrupt would end the
+            # process there, exit -2 and rclpy unreleased.
             assert wait_for(lambda: not motor.commands[-1].armed, 10)
             process.send_signal(sig)
         output, _ = process.communicate(timeout=30)
