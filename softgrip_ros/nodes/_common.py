@@ -21,6 +21,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -55,11 +56,11 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
     teardown is not cut short by a second Ctrl-C (:func:`_on_stop_signal`) and cannot hang
     (:func:`teardown_guard`).
 
-    One executor thread: rclpy's MultiThreadedExecutor costs enough here to delay a force
-    sample by tens of milliseconds in a busy process (more than the force loop's stale
-    timeout), so a service that waits for samples (a calibration, bounded to 120 s) holds the
-    node's other callbacks meanwhile; the readers and the force loop run in threads of their
-    own and go on.
+    One executor thread, rclpy's EventsExecutor: a service that waits
+    for samples (a calibration, bounded to 120 s) holds the node's other callbacks meanwhile;
+    the readers and the force loop run in threads of their own and go on. A node whose own
+    thread spins it (``spun_by_own_thread``, the force controller's loop) is left to that
+    thread: the main thread only waits for the shutdown.
     """
     previous = {}
     if threading.current_thread() is threading.main_thread():  # else its caller owns signals
@@ -97,10 +98,19 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
         raise SystemExit(1) from None
     except KeyboardInterrupt:
         raise SystemExit(130) from None  # Ctrl-C before there was a node: nothing to undo
-    node = None
+    node = executor = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        if getattr(node, 'spun_by_own_thread', False):
+            wait_for_shutdown(node.context)
+        else:
+            # rclpy's default executor rebuilds its wait set from every entity of the node, in
+            # Python, for each callback it runs: at the suite's rates (1 kHz of IMU, 500 Hz
+            # loops) that was most of each node's CPU. The EventsExecutor queues events as the
+            # middleware reports them and dispatches them from C++ (docs/BENCH.md).
+            executor = EventsExecutor(context=node.context)
+            executor.add_node(node)
+            spin_until(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError as exc:
@@ -116,9 +126,49 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
         raise SystemExit(1) from None
     finally:
         with teardown_guard(TEARDOWN_BOUND_S):
+            if executor is not None:
+                release_executor(executor, node)
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
+        # The executor is dropped only here, after the node: one destroyed while the node's
+        # entities still have callbacks with it aborts the process.
+
+
+#: s an executor waits at most in one spin_once. rclpy 7.1's EventsExecutor busy-waits on an
+#: unbounded wait (spin(), spin_once() without a timeout) and runs no callback: every wait of
+#: ours is bounded. A shutdown wakes a waiting executor at once (the context's on_shutdown).
+SPIN_SLICE = 0.5
+
+
+def release_executor(executor: Any, node: Node) -> None:
+    """Take ``node`` out of an EventsExecutor that no longer spins, and shut that down.
+
+    Call it before destroying the node, and keep the executor referenced until after: the
+    executor holds the node's handles until it processes the removal, which a stopped one
+    never does (a node destroyed after only remove_node stays in the graph, its latched topics
+    with their last values, while the process lives), and an EventsExecutor freed while the
+    node's entities still have callbacks with it aborts the process.
+    """
+    executor.remove_node(node)
+    executor.shutdown(timeout_sec=1.0)
+
+
+def spin_until(executor: Any, context: Any, stop: threading.Event | None = None) -> None:
+    """Spin ``executor`` in bounded slices until ``context`` shuts down or ``stop`` is set."""
+    try:
+        while context.ok() and not (stop is not None and stop.is_set()):
+            executor.spin_once(timeout_sec=SPIN_SLICE)
+    except ExternalShutdownException:
+        pass  # the context shut down during the wait: the end asked for
+
+
+def wait_for_shutdown(context: Any) -> None:
+    """Block until ``context`` shuts down (a stop signal), spinning nothing."""
+    done = threading.Event()
+    context.on_shutdown(done.set)
+    while context.ok() and not done.wait(SPIN_SLICE):
+        pass
 
 
 @contextmanager

@@ -28,10 +28,8 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -52,6 +50,7 @@ from softgrip_ros.nodes._common import (
     LATCHED,
     Declarer,
     DiagnosticsGate,
+    release_executor,
     run_node,
 )
 from softgrip_ros.sim.pty import resolve_port
@@ -63,10 +62,16 @@ SAFETY_KEYS = ('stale_timeout', 'max_force')
 STATE_NAMES = ['setpoint', 'measured', 'error', 'command', 'p', 'd', 'i', 'feed_forward']
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 SWITCH_INTERVAL = 0.0002  # s
+#: Events taken after a force sample before its step (each costs microseconds when none waits).
+DRAIN_BEFORE_STEP = 3
 
 
 class ForceControllerNode(Node):
     """One motor's force loop; see the module docstring."""
+
+    #: Its loop thread runs its callbacks: run_node leaves the node to it, and so must anyone
+    #: hosting it (a test, a process of several nodes). Never add it to another executor.
+    spun_by_own_thread = True
 
     def __init__(self, **kwargs) -> None:
         super().__init__('force_controller', **kwargs)
@@ -78,7 +83,7 @@ class ForceControllerNode(Node):
         self._sample: tuple[float, float] | None = None
         self._received_ns = 0
         self._setpoint = p['setpoint']
-        # Set by the force callback, which runs in the loop thread's own executor.
+        # Set by the force callback, which runs in the loop thread (spun_by_own_thread).
         self._sample_fresh = False
         self._stop = threading.Event()
         self.commands_written = 0
@@ -106,31 +111,16 @@ class ForceControllerNode(Node):
         self._fault_pub = self.create_publisher(String, '~/fault', LATCHED)
         self._diagnostics_pub = DiagnosticsGate(
             self.create_publisher(DiagnosticArray, '/diagnostics', 10))
-        # The force samples are taken by the loop thread itself, through an executor of its
-        # own on a companion node: a second Python thread running rclpy's executor would hold
-        # the interpreter lock for hundreds of microseconds at every sample, and the loop's
-        # ticks would wait behind it.
-        # The topic is resolved by this node (its remappings apply), and the companion takes
-        # no global arguments, or a `-r __node:=...` would give it this node's name too.
-        self._loop_node = rclpy.create_node(f'{self.get_name()}_loop', context=self.context,
-                                            namespace=self.get_namespace(),
-                                            start_parameter_services=False,
-                                            use_global_arguments=False)
-        # The e-stop too: the loop thread may run at real-time priority (loop_priority), and
-        # on a busy machine the main executor's normal-priority thread can wait milliseconds.
-        # Created first, so it comes first among the callbacks ready at once. It keeps rclpy's
-        # QoS-event handlers: an e-stop publisher that cannot match must be reported.
-        self._loop_node.create_subscription(Bool, self.resolve_topic_name(p['estop_topic']),
-                                            self._on_estop, LATCHED)
-        # The force topic without them: each is one more entity that every spin_once of the
-        # loop puts in its wait set, in Python, 500 times a second.
-        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self._loop_node.create_subscription(WrenchStamped,
-                                            self.resolve_topic_name(p['force_topic']),
-                                            self._on_force, qos_profile_sensor_data,
-                                            event_callbacks=quiet)
-        self._loop_executor = SingleThreadedExecutor(context=self.context)
-        self._loop_executor.add_node(self._loop_node)
+        # The loop thread spins this node itself (spun_by_own_thread): a force sample wakes a
+        # step with no hand-over between threads, at the loop's own (real-time) priority, and
+        # the e-stop, the enable service and the parameters are taken between two steps. The
+        # EventsExecutor makes that affordable: rclpy's default executor rebuilt the node's
+        # whole wait set in Python at every one of the 500 wake-ups a second.
+        # The e-stop comes first among callbacks ready at once, and keeps rclpy's QoS-event
+        # handlers: an e-stop publisher that cannot match must be reported.
+        self.create_subscription(Bool, p['estop_topic'], self._on_estop, LATCHED)
+        self.create_subscription(WrenchStamped, p['force_topic'], self._on_force,
+                                 qos_profile_sensor_data)
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)
         group = MutuallyExclusiveCallbackGroup()
         self._enable_service = self.create_service(SetBool, '~/enable', self._on_enable,
@@ -147,6 +137,8 @@ class ForceControllerNode(Node):
         # that wants it may wait 5 ms for a busy holder, over twice the loop period. Ask for a
         # hand-over every 0.2 ms instead (process-wide; a control process wants it anyway).
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+        self._executor = EventsExecutor(context=self.context)
+        self._executor.add_node(self)
         self._thread = threading.Thread(target=self._run, name=f'{self.get_name()}-loop',
                                         daemon=True)
         self._thread.start()
@@ -318,8 +310,12 @@ class ForceControllerNode(Node):
         while not self._stop.is_set():
             # Wait for the next tick, taking force samples meanwhile (each wakes a step).
             try:
-                self._loop_executor.spin_once(timeout_sec=max(next_tick - time.monotonic(),
-                                                              0.0))
+                self._executor.spin_once(timeout_sec=max(next_tick - time.monotonic(), 0.0))
+                if self._sample_fresh:
+                    # The executor runs events in their order of arrival: an e-stop or a
+                    # disable that came just behind this sample is taken before its step.
+                    for _ in range(DRAIN_BEFORE_STEP):
+                        self._executor.spin_once(timeout_sec=0.0)
             except Exception:  # noqa: BLE001 - the context is going away: stop stepping
                 if not self.context.ok():
                     break
@@ -442,8 +438,7 @@ class ForceControllerNode(Node):
         self.stop_motor()
         self._reader.stop()
         self.link.close()
-        self._loop_executor.shutdown(timeout_sec=1.0)
-        self._loop_node.destroy_node()
+        release_executor(self._executor, self)
         super().destroy_node()
 
 

@@ -27,9 +27,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
@@ -111,7 +109,6 @@ class StiffnessEstimatorNode(Node):
         self._vector_out = conversions.StampedDoubles(reference_frame, 3)
 
         self._lock = threading.Lock()
-        self._stopping = False
         self.received = dict.fromkeys(INPUTS, 0)
         self.published = {'predicted_pose': 0, 'inferred_external_force': 0}
         self._arrived: dict[str, float | None] = dict.fromkeys(INPUTS)
@@ -130,36 +127,20 @@ class StiffnessEstimatorNode(Node):
         self._on_grasp = self._taker('grasp_force', 'grasp force update', self._grasp_update)
         self._on_external = self._taker('external_force', 'forward update', self.forward)
         self._on_imu = self._taker('imu', 'inverse update', self.inverse)
-        # The inputs (1 kHz of IMU) are taken on a companion node in a thread of its own. rclpy's
-        # executor rebuilds its wait set from every publisher's, subscription's and service's
-        # handlers at each message: on this node's two dozen that cost about 0.7 ms a sample,
-        # 70 % of a core at 1 kHz. The companion has three subscriptions and nothing else. Its
-        # topics are resolved here (this node's remappings apply), and it takes no global
-        # arguments, or a `-r __node:=...` would give it this node's name.
-        self._inputs = rclpy.create_node(f'{self.get_name()}_inputs', context=self.context,
-                                         namespace=self.get_namespace(),
-                                         start_parameter_services=False,
-                                         use_global_arguments=False)
+        # Without rclpy's default QoS-event handlers: nothing to report per input that its rate
+        # in diagnostics does not show already (a QoS mismatch reads as a rate of 0).
         for kind, name, callback in ((WrenchStamped, 'grasp_force', self._on_grasp),
                                      (WrenchStamped, 'external_force', self._on_external),
                                      (Imu, 'imu/data', self._on_imu)):
-            # Without rclpy's default QoS-event handlers: each is one more entry in the wait
-            # set rebuilt per sample. A QoS mismatch on an input shows as its rate in
-            # diagnostics instead of a log line.
-            self._inputs.create_subscription(
-                kind, self.resolve_topic_name(name), callback, sensor, raw=True,
+            self.create_subscription(
+                kind, name, callback, sensor, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
-        self._inputs_executor = SingleThreadedExecutor(context=self.context)
-        self._inputs_executor.add_node(self._inputs)
-        self._inputs_thread = threading.Thread(target=self._spin_inputs,
-                                               name=f'{self.get_name()}-inputs', daemon=True)
         self.create_service(Trigger, '~/capture_reference', self._capture_service)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         # Once a second: its health is the model's, which a faster check would only cost CPU for
         # (the matrix's deadlines are the drivers' and the controllers').
         self.create_timer(1.0, self._publish_diagnostics)
-        self._inputs_thread.start()
         self.get_logger().info(
             f'stiffness estimator on {self.rig_file}: grasp from {self._topic("grasp_force")} '
             f'({"+" if self._signs[0] > 0 else "-"}{p["grasp_axis"]}), F1 from '
@@ -470,27 +451,6 @@ class StiffnessEstimatorNode(Node):
             f'softgrip stiffness_estimator {self.get_name()}', self.rig_file, level, text,
             values))
         self._diagnostics_pub.publish(msg)
-
-
-    def _spin_inputs(self) -> None:
-        while not self._stopping and self.context.ok():
-            try:
-                self._inputs_executor.spin_once(timeout_sec=0.1)
-            except Exception as exc:  # noqa: BLE001 - the thread must not die silently
-                if self._stopping or not self.context.ok():
-                    break  # the context is going away: stop taking
-                self.internal_errors += 1
-                self._last_internal_error = f'taking inputs: {type(exc).__name__}: {exc}'
-                self.get_logger().error(self._last_internal_error, throttle_duration_sec=5.0)
-                time.sleep(0.01)
-
-    def destroy_node(self) -> None:
-        """Stop the input thread and its companion node, then destroy the node."""
-        self._stopping = True
-        self._inputs_executor.shutdown(timeout_sec=1.0)
-        self._inputs_thread.join(timeout=5.0)
-        self._inputs.destroy_node()
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:

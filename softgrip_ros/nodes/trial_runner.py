@@ -33,7 +33,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -49,7 +49,7 @@ import yaml
 from softgrip_ros import __version__
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.model.rig import load_rig, parse_rig, safe_load_yaml
-from softgrip_ros.nodes._common import LATCHED
+from softgrip_ros.nodes._common import LATCHED, release_executor
 from softgrip_ros.nodes.recorder import TopicRecorder
 from softgrip_ros.resources import config_file
 from softgrip_ros.trials.bag import BagWriter
@@ -147,7 +147,7 @@ class RosRig:
         for topic in CALIBRATION_TOPICS:
             n.create_subscription(String, topic, lambda m, t=topic: self._on_calibration(t, m),
                                   LATCHED)
-        self._executor = SingleThreadedExecutor(context=context)
+        self._executor = EventsExecutor(context=context)
         self._executor.add_node(n)
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='trial-runner', daemon=True)
@@ -426,8 +426,9 @@ class RosRig:
     def close(self) -> None:
         """Stop spinning, destroy the node and stop the fake suite."""
         self._stopping.set()
-        self._executor.shutdown(timeout_sec=1.0)
+        self._executor.wake()
         self._thread.join(timeout=5.0)
+        release_executor(self._executor, self.node)
         self.node.destroy_node()
         if self.suite is not None:
             self.suite.stop()

@@ -7,9 +7,11 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from std_srvs.srv import Trigger
 from waiting import wait_for
+
+from softgrip_ros.nodes._common import spin_until
 
 
 class Spun:
@@ -26,10 +28,15 @@ class Spun:
         self.diagnostics: list[DiagnosticArray] = []
         self.probe.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
                                        50)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(node)
+        # The executor the nodes run on when started by run_node. A force controller is left
+        # to its own loop thread, which spins it as in production.
+        self.executor = EventsExecutor(context=context)
+        if not getattr(node, 'spun_by_own_thread', False):
+            self.executor.add_node(node)
         self.executor.add_node(self.probe)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=spin_until, args=(self.executor, context,
+                                                                self._stop), daemon=True)
         self.thread.start()
 
     def status(self):
@@ -53,13 +60,19 @@ class Spun:
         assert wait_for(future.done, timeout)
         return future.result()
 
+    def stop_spinning(self) -> None:
+        """Stop the executor's thread and shut the executor down; the nodes stay."""
+        self._stop.set()
+        self.executor.wake()
+        self.thread.join(timeout=5)
+        self.executor.shutdown(timeout_sec=1.0)
+
     def close(self) -> None:
         """Stop spinning and destroy both nodes (once; a second call does nothing)."""
         if getattr(self, '_closed', False):
             return
         self._closed = True
-        self.executor.shutdown()
-        self.thread.join(timeout=5)
+        self.stop_spinning()
         self.node.destroy_node()
         self.probe.destroy_node()
 

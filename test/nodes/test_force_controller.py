@@ -311,8 +311,7 @@ def test_destroying_the_node_writes_zero_last_and_a_loop_error_zeroes_the_motor(
     c.node.loop.law.step = type(c.node.loop.law).step.__get__(c.node.loop.law)
     assert c.enable().success
     assert wait_for(lambda: any(m.armed for m in c.motor.commands[-5:]))
-    c.executor.shutdown()
-    c.thread.join(timeout=5)
+    c.stop_spinning()
     c.node.stop_motor()  # what destroy_node does first
     time.sleep(0.1)
     assert not c.motor.commands[-1].armed and c.motor.commands[-1].drive == 0.0
@@ -462,8 +461,7 @@ def test_closed_loop_on_the_fake_rig_steps_to_30_n_and_holds_while_f1_steps(ros,
         assert max(pushes, default=0.0) == pytest.approx(10.0, abs=0.5)  # F1 did reach 10 N
         assert node.loop.state.value == 'running', node.loop.fault
         assert np.abs(held - 30.0).max() <= 0.5, (held.min(), held.max())
-        c.executor.shutdown()
-        c.thread.join(timeout=5)
+        c.stop_spinning()
         c.probe.destroy_node()
     finally:
         for n in nodes:
