@@ -29,10 +29,12 @@ import bench_dashboard  # noqa: E402
 import bench_estimator  # noqa: E402
 import bench_fake_rig  # noqa: E402
 import bench_force_controller  # noqa: E402
+import bench_graph  # noqa: E402
 import bench_imu  # noqa: E402
 import bench_load_cell  # noqa: E402
 import bench_model  # noqa: E402
 import bench_protocol  # noqa: E402
+import bench_stop  # noqa: E402
 import bench_suite  # noqa: E402
 import table  # noqa: E402
 
@@ -41,6 +43,7 @@ BENCHES = {
     'model': bench_model, 'protocol': bench_protocol, 'fake_rig': bench_fake_rig,
     'imu': bench_imu, 'load_cell': bench_load_cell, 'force_controller': bench_force_controller,
     'estimator': bench_estimator, 'dashboard': bench_dashboard, 'suite': bench_suite,
+    'graph': bench_graph, 'stop': bench_stop,
 }
 RESULTS = HERE / 'results.json'
 MARKDOWN = HERE / 'results.md'

@@ -23,6 +23,8 @@
     frozen_samples: 40        # identical counts in a row (0.5 s at 80 Hz): frozen, no force
     median_window: 0          # 0 off; odd 3..15 against spikes
     lowpass_cutoff: 0.0       # Hz; 0 off
+    priority: 35              # SCHED_FIFO for the whole process where permitted, else normal
+                              # with a warning (docs/FORCE_CONTROL.md); below the loops' 40
 
 /**/push_load_cell:
   ros__parameters:
@@ -42,3 +44,4 @@
     frozen_samples: 40
     median_window: 0
     lowpass_cutoff: 0.0
+    priority: 35

@@ -25,6 +25,12 @@ def header(stamp_ns: int, frame_id: str) -> Header:
     return msg
 
 
+def pose_values(pose: FloatArray) -> tuple[float, ...]:
+    """Return a displacement screw [d; theta] as PoseStamped's 7 doubles (position, x y z w)."""
+    x, y, z, w = Rotation.from_rotvec(np.asarray(pose[3:], dtype=float)).as_quat()
+    return (*(float(v) for v in pose[:3]), float(x), float(y), float(z), float(w))
+
+
 def pose_stamped(pose: FloatArray, stamp_ns: int, frame_id: str) -> PoseStamped:
     """Return a displacement screw [d; theta] as a pose (theta read as a rotation vector)."""
     msg = PoseStamped(header=header(stamp_ns, frame_id))
@@ -72,7 +78,7 @@ def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
 
 def imu_template(frame_id: str, accel_stddev: float, gyro_stddev: float,
                  orientation_stddev: float | None) -> Imu:
-    """Return an Imu message with frame and diagonal covariances set, for :func:`fill_imu`.
+    """Return an Imu message with frame and diagonal covariances set, for :class:`ImuEncoder`.
 
     ``orientation_stddev`` None marks the orientation as absent (``orientation_covariance[0]``
     = -1, REP 145's data_raw).
@@ -91,24 +97,34 @@ def imu_template(frame_id: str, accel_stddev: float, gyro_stddev: float,
     return msg
 
 
-def fill_imu(msg: Imu, stamp_ns: int, accel: tuple[float, float, float],
-             gyro: tuple[float, float, float],
-             orientation: tuple[float, float, float, float] | None = None) -> Imu:
-    """Write one sample (m/s^2, rad/s; orientation as x, y, z, w) into ``msg`` and return it.
+class ImuEncoder:
+    """Encodes IMU samples to CDR bytes after a template from :func:`imu_template`.
 
-    Filling a kept message costs about 2.5 us; building an Imu costs about 21 us, which at
-    1 kHz is most of a driver's budget. A publisher serialises on publish, so reuse is safe.
+    An Imu is a Header and then 37 float64 (orientation, its covariance, angular velocity, its
+    covariance, linear acceleration, its covariance), so it packs like :class:`StampedDoubles`:
+    about 2 us a sample, where rclpy's conversion of a filled Imu costs about 15 us, and the
+    driver publishes two per sample at 1 kHz. The bytes equal rclpy's serialisation of the
+    template filled with the same values (test_cdr.py).
     """
-    stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-    a = msg.linear_acceleration
-    a.x, a.y, a.z = accel
-    w = msg.angular_velocity
-    w.x, w.y, w.z = gyro
-    if orientation is not None:
-        q = msg.orientation
-        q.x, q.y, q.z, q.w = orientation
-    return msg
+
+    def __init__(self, template: Imu) -> None:
+        self._out = StampedDoubles(template.header.frame_id, 37)
+        self._orientation = tuple(float(v) for v in (
+            template.orientation.x, template.orientation.y, template.orientation.z,
+            template.orientation.w))
+        self._orientation_covariance = tuple(float(v) for v in template.orientation_covariance)
+        self._gyro_covariance = tuple(float(v) for v in template.angular_velocity_covariance)
+        self._accel_covariance = tuple(float(v)
+                                       for v in template.linear_acceleration_covariance)
+
+    def encode(self, stamp_ns: int, accel: tuple[float, float, float],
+               gyro: tuple[float, float, float],
+               orientation: tuple[float, float, float, float] | None = None) -> bytes:
+        """Return one sample (m/s^2, rad/s; orientation x, y, z, w, or the template's) as CDR."""
+        return self._out.encode(stamp_ns, (
+            *(orientation if orientation is not None else self._orientation),
+            *self._orientation_covariance, *gyro, *self._gyro_covariance, *accel,
+            *self._accel_covariance))
 
 
 def temperature(stamp_ns: int, celsius: float, frame_id: str, variance: float = 0.0

@@ -65,3 +65,27 @@ def test_decoding_reads_the_stamp_and_leading_doubles_of_rclpy_messages(frame, s
 def test_bad_bytes_are_a_value_error(data, message):
     with pytest.raises(ValueError, match=message):
         conversions.decode_stamped_doubles(data, 3)
+
+
+@pytest.mark.parametrize('orientation_stddev', [None, 0.01])
+@given(frame=FRAMES, stamp=STAMPS, values=st.lists(FLOATS, min_size=10, max_size=10),
+       stddevs=st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 10.0)))
+def test_the_imu_encoder_writes_the_filled_template(orientation_stddev, frame, stamp, values,
+                                                     stddevs):
+    template = conversions.imu_template(frame, stddevs[0], stddevs[1], orientation_stddev)
+    accel, gyro, quaternion = tuple(values[:3]), tuple(values[3:6]), tuple(values[6:])
+    with_orientation = orientation_stddev is not None
+    data = conversions.ImuEncoder(template).encode(
+        stamp, accel, gyro, quaternion if with_orientation else None)
+    msg = deserialize_message(data, Imu)
+    assert msg.header.frame_id == frame
+    assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == stamp
+    a, w, q = msg.linear_acceleration, msg.angular_velocity, msg.orientation
+    assert (a.x, a.y, a.z) == accel and (w.x, w.y, w.z) == gyro
+    expected_q = quaternion if with_orientation else (0.0, 0.0, 0.0, 0.0)
+    assert (q.x, q.y, q.z, q.w) == expected_q
+    for name in ('orientation_covariance', 'angular_velocity_covariance',
+                 'linear_acceleration_covariance'):
+        assert list(getattr(msg, name)) == list(getattr(template, name))
+    assert msg.orientation_covariance[0] == (-1.0 if not with_orientation
+                                             else orientation_stddev ** 2)

@@ -46,6 +46,30 @@ def use_fifo_priority(priority: int) -> str:
     return ''
 
 
+def use_fifo_priority_for_process(priority: int) -> str:
+    """Put every thread of this process under SCHED_FIFO at ``priority``; return '' or why not.
+
+    For a process on a force path (a load-cell reader, the emulated boards, a force loop)
+    whose other threads are light: a real-time thread that waits for the interpreter lock or
+    for a middleware thread of its own process waits for that thread's turn on a busy core,
+    unless that thread is real-time too. Threads started later inherit the policy. Linux
+    only (/proc/self/task); elsewhere, the calling thread alone. 0 asks for nothing.
+    """
+    if priority == 0:
+        return ''
+    refused = use_fifo_priority(priority)
+    if refused or not os.path.isdir('/proc/self/task'):
+        return refused
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:
+            continue  # a thread that ended meanwhile
+        except OSError as exc:
+            return f'thread {tid} refused: {exc.strerror or exc}'
+    return ''
+
+
 def _rtprio_hint(priority: int) -> str:
     """Return what would permit ``priority``, naming this user's rtprio limit."""
     limit = None

@@ -22,6 +22,8 @@ class StreamReader:
     """Runs ``link.read`` -> ``parser.feed`` -> ``on_frames(frames, arrival_ns)`` in a thread.
 
     ``clock_ns`` gives the arrival time of each chunk (the host clock the stamps are in).
+    ``pause`` (s): wait this long after each read that brought bytes, so that a stream whose
+    timing does not matter (acknowledgements that are only counted) is read in batches.
     Exceptions from ``on_frames`` are the caller's bugs: they stop the thread and are kept in
     :attr:`error` for the node to report, rather than dying silently.
     """
@@ -29,8 +31,9 @@ class StreamReader:
     def __init__(self, link: DeviceLink, parser: StreamParser,
                  on_frames: Callable[[list[Frame], int], None],
                  clock_ns: Callable[[], int] = time.time_ns,
-                 name: str = 'softgrip-reader') -> None:
+                 name: str = 'softgrip-reader', pause: float = 0.0) -> None:
         self.link = link
+        self._pause = pause
         self.parser = parser
         self._on_frames = on_frames
         self._clock_ns = clock_ns
@@ -68,5 +71,7 @@ class StreamReader:
                     frames = self.parser.feed(data)
                     if frames:
                         self._on_frames(frames, arrival_ns)
+                    if self._pause:
+                        self._stop.wait(self._pause)
         except BaseException as exc:  # noqa: B036 - kept for the owner to report
             self.error = exc

@@ -26,6 +26,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from softgrip_ros.control.realtime import use_fifo_priority_for_process
 from softgrip_ros.errors import ConfigError, SoftgripError
 
 #: Latched: the last value, reliably, also to subscribers that join later (calibrations, faults,
@@ -101,6 +102,7 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
     node = executor = None
     try:
         node = make_node()
+        _raise_priority(node)
         if getattr(node, 'spun_by_own_thread', False):
             wait_for_shutdown(node.context)
         else:
@@ -133,6 +135,19 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
             rclpy.try_shutdown()
         # The executor is dropped only here, after the node: one destroyed while the node's
         # entities still have callbacks with it aborts the process.
+
+
+def _raise_priority(node: Node) -> None:
+    """Run the whole process under SCHED_FIFO at the node's ``process_priority``, if it has one.
+
+    Done here, for a node's own process, not in the node: a test or a process hosting several
+    nodes keeps its own scheduling.
+    """
+    priority = getattr(node, 'process_priority', 0)
+    refused = use_fifo_priority_for_process(priority)
+    if refused:
+        node.get_logger().warning(f'real-time priority {priority}: {refused}; the process runs '
+                                  'at normal priority')
 
 
 #: s an executor waits at most in one spin_once. rclpy 7.1's EventsExecutor busy-waits on an

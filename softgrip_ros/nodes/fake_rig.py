@@ -26,6 +26,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from softgrip_ros import conversions
+from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
 from softgrip_ros.devices import protocol
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.model.rig import load_rig
@@ -41,6 +42,11 @@ STATE_FAULTS = (*(f'{port}_unplugged' for port in PORT_NAMES), 'imu_stuck',
 class FakeRigNode(Node):
     """Runs the fake rig and publishes its ground truth; see the module docstring."""
 
+    @property
+    def process_priority(self) -> int:
+        """SCHED_FIFO priority for this node's whole process under run_node."""
+        return self.get_parameter('device_priority').value
+
     def __init__(self, **kwargs) -> None:
         super().__init__('fake_rig', **kwargs)
         self._declare_parameters()
@@ -53,6 +59,8 @@ class FakeRigNode(Node):
         for name, port in self.rig.ports.items():
             self.get_logger().info(f'{name} port: {port.path}')
         self._frame_id = self.get_parameter('frame_id').value
+        self._pose_out = conversions.StampedDoubles(self._frame_id, 7)
+        self._six_out = conversions.StampedDoubles(self._frame_id, 6)
         self._tip_names = [tip.name for tip in self.rig.rig.fingertips]
         self._pose_pub = self.create_publisher(PoseStamped, '~/truth/pose', 10)
         self._twist_pub = self.create_publisher(TwistStamped, '~/truth/twist', 10)
@@ -80,6 +88,9 @@ class FakeRigNode(Node):
         self.sim_error: Exception | None = None
         self._thread = threading.Thread(target=self._run, name='fake-rig', daemon=True)
         self._thread.start()
+        # Truth goes out from the executor's thread, never the simulation's: a publish can
+        # wait on the middleware (seen while new participants were being discovered), and the
+        # emulated boards must keep their time whatever ROS does.
         self.create_timer(1.0 / self.get_parameter('truth_rate').value, self._publish_truth)
         self._beyond_hertz_reported = 0
         self.create_timer(1.0, self._publish_diagnostics)
@@ -103,6 +114,12 @@ class FakeRigNode(Node):
             description='how often the emulated devices exchange bytes with their ports, s '
                         '(as a USB host polls)', floating_point_range=[
                 FloatingPointRange(from_value=0.0005, to_value=0.02, step=0.0)], **fixed))
+        self.declare_parameter('device_priority', 0, ParameterDescriptor(
+            description='SCHED_FIFO priority of the emulated boards (the whole process under '
+                        'ros2 run) where permitted, as a real board keeps its own time '
+                        '(0: normal scheduling)',
+            integer_range=[IntegerRange(from_value=0, to_value=PRIORITY_RANGE[1], step=1)],
+            **fixed))
         self.declare_parameter('frame_id', 'rig', ParameterDescriptor(
             description='frame of the ground truth: the cube at rest, z up', **fixed))
         for name in STATE_FAULTS:
@@ -194,6 +211,10 @@ class FakeRigNode(Node):
     # Running and publishing ----------------------------------------------------------------------
 
     def _run(self) -> None:
+        refused = use_fifo_priority(self.get_parameter('device_priority').value)
+        if refused:
+            self.get_logger().warning(f'device_priority: {refused}; the emulated boards run at '
+                                      'normal priority')
         try:
             self.rig.run_realtime(self._stop)
         except Exception as exc:  # noqa: BLE001 - reported, and the node says it stopped
@@ -208,16 +229,17 @@ class FakeRigNode(Node):
         # Steps skipped after a stall moved the rig's clock behind the wall clock; truth keeps
         # to the wall clock, as the drivers' stamps of the same instants do.
         stamp = self._epoch_ns + round((m.time + self.rig.skipped_seconds) * 1e9)
-        frame = self._frame_id
-        self._pose_pub.publish(conversions.pose_stamped(m.pose, stamp, frame))
-        self._twist_pub.publish(conversions.twist_stamped(m.twist, stamp, frame))
+        # As CDR bytes packed here: rclpy's conversion of each message cost more than the
+        # snapshot did, six messages at truth_rate.
+        self._pose_pub.publish(self._pose_out.encode(stamp, conversions.pose_values(m.pose)))
+        self._twist_pub.publish(self._six_out.encode(stamp, [float(v) for v in m.twist]))
         for k, pub in enumerate(self._wrench_pubs):
-            pub.publish(conversions.wrench_stamped(m.contact_forces[k], m.contact_moments[k],
-                                                   stamp, frame))
+            pub.publish(self._six_out.encode(stamp, [*(float(v) for v in m.contact_forces[k]),
+                                                     *(float(v) for v in m.contact_moments[k])]))
         spec = self.rig.rig.external_force
         push = m.push_load * spec.direction
-        self._external_pub.publish(conversions.wrench_stamped(
-            push, np.cross(spec.point, push), stamp, frame))
+        self._external_pub.publish(self._six_out.encode(
+            stamp, [*(float(v) for v in push), *(float(v) for v in np.cross(spec.point, push))]))
         self._motors_pub.publish(conversions.joint_state(
             ['grasp_motor', 'push_motor'], rods[0], rods[1], m.motor_force, stamp))
 

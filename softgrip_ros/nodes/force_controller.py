@@ -52,6 +52,7 @@ from softgrip_ros.nodes._common import (
     DiagnosticsGate,
     release_executor,
     run_node,
+    spin_until,
 )
 from softgrip_ros.sim.pty import resolve_port
 
@@ -62,8 +63,8 @@ SAFETY_KEYS = ('stale_timeout', 'max_force')
 STATE_NAMES = ['setpoint', 'measured', 'error', 'command', 'p', 'd', 'i', 'feed_forward']
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 SWITCH_INTERVAL = 0.0002  # s
-#: Events taken after a force sample before its step (each costs microseconds when none waits).
-DRAIN_BEFORE_STEP = 3
+#: s the acknowledgement reader waits after each read (a few hundred bytes at 500 Hz).
+ACK_READ_PAUSE = 0.02
 
 
 class ForceControllerNode(Node):
@@ -72,6 +73,11 @@ class ForceControllerNode(Node):
     #: Its loop thread runs its callbacks: run_node leaves the node to it, and so must anyone
     #: hosting it (a test, a process of several nodes). Never add it to another executor.
     spun_by_own_thread = True
+
+    @property
+    def process_priority(self) -> int:
+        """SCHED_FIFO priority for this node's whole process under run_node (the loop's)."""
+        return self._p['loop_priority']
 
     def __init__(self, **kwargs) -> None:
         super().__init__('force_controller', **kwargs)
@@ -83,8 +89,10 @@ class ForceControllerNode(Node):
         self._sample: tuple[float, float] | None = None
         self._received_ns = 0
         self._setpoint = p['setpoint']
-        # Set by the force callback, which runs in the loop thread (spun_by_own_thread).
+        # Set by the force callback (the events thread), with _wake: the loop steps at once.
         self._sample_fresh = False
+        self._estop_fresh = False
+        self._wake = threading.Event()
         self._stop = threading.Event()
         self.commands_written = 0
         self.write_failures = 0
@@ -105,18 +113,23 @@ class ForceControllerNode(Node):
                                                   write_timeout=0.05),
                                backoff=Backoff(initial=0.1, factor=2.0, cap=2.0),
                                on_state=self._link_state)
+        # The acknowledgements are only counted: read in batches (ACK_READ_PAUSE), not woken
+        # for each of the 500 a second.
         self._reader = StreamReader(self.link, protocol.BinaryParser(), self._on_acks,
-                                    name=f'{self.get_name()}-acks')
+                                    name=f'{self.get_name()}-acks', pause=ACK_READ_PAUSE)
         self._state_pub = self.create_publisher(JointState, '~/state', qos_profile_sensor_data)
+        self._state_msg = JointState(name=STATE_NAMES)
         self._fault_pub = self.create_publisher(String, '~/fault', LATCHED)
         self._diagnostics_pub = DiagnosticsGate(
             self.create_publisher(DiagnosticArray, '/diagnostics', 10))
-        # The loop thread spins this node itself (spun_by_own_thread): a force sample wakes a
-        # step with no hand-over between threads, at the loop's own (real-time) priority, and
-        # the e-stop, the enable service and the parameters are taken between two steps. The
-        # EventsExecutor makes that affordable: rclpy's default executor rebuilt the node's
-        # whole wait set in Python at every one of the 500 wake-ups a second.
-        # The e-stop comes first among callbacks ready at once, and keeps rclpy's QoS-event
+        # Two threads of this node's own, both at the loop's (real-time) priority: the events
+        # thread spins the node on rclpy's EventsExecutor (run_node leaves it to them:
+        # spun_by_own_thread), so a force sample, an e-stop, the enable service and the
+        # parameters are taken at once; the loop thread ticks at `rate` and steps at once when
+        # a sample or an e-stop wakes it. One thread doing both cost twice the CPU: an
+        # EventsExecutor spin_once costs some 65 us even when nothing comes, a tick's wait on
+        # an Event a few. rclpy's default executor (a wait set rebuilt in Python at every
+        # wake-up) cost more than the loop's whole budget. The e-stop keeps rclpy's QoS-event
         # handlers: an e-stop publisher that cannot match must be reported.
         self.create_subscription(Bool, p['estop_topic'], self._on_estop, LATCHED)
         self.create_subscription(WrenchStamped, p['force_topic'], self._on_force,
@@ -139,8 +152,11 @@ class ForceControllerNode(Node):
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         self._executor = EventsExecutor(context=self.context)
         self._executor.add_node(self)
+        self._events_thread = threading.Thread(target=self._spin, daemon=True,
+                                               name=f'{self.get_name()}-events')
         self._thread = threading.Thread(target=self._run, name=f'{self.get_name()}-loop',
                                         daemon=True)
+        self._events_thread.start()
         self._thread.start()
 
     # Parameters --------------------------------------------------------------------------------
@@ -167,8 +183,9 @@ class ForceControllerNode(Node):
             'estop_topic': d.string('estop_topic', '/softgrip/estop', 'e-stop (std_msgs/Bool, '
                                     'latched): true stops every motor', **fixed),
             'rate': d.number('rate', 500.0, 'loop rate, Hz', 20.0, 2000.0, **fixed),
-            'loop_priority': d.integer('loop_priority', 0, 'SCHED_FIFO priority of the loop '
-                                       'thread where permitted (0: normal scheduling)', 0,
+            'loop_priority': d.integer('loop_priority', 0, 'SCHED_FIFO priority of the loop and '
+                                       'its inputs (the whole process under ros2 run) where '
+                                       'permitted (0: normal scheduling)', 0,
                                        PRIORITY_RANGE[1], **fixed),
             'setpoint': d.number('setpoint', 0.0, 'force setpoint, N (also ~/setpoint)',
                                  -1e4, 1e4),
@@ -254,6 +271,7 @@ class ForceControllerNode(Node):
         self._sample = (stamp, float(getattr(msg.wrench.force, self._p['axis'])))
         self._received_ns = time.monotonic_ns()
         self._sample_fresh = True  # step now: the command follows its sample at once
+        self._wake.set()
 
     def _on_setpoint(self, msg: Float64) -> None:
         # Taken as it is: a non-finite setpoint trips the loop (and is reported) on its step.
@@ -262,6 +280,8 @@ class ForceControllerNode(Node):
     def _on_estop(self, msg: Bool) -> None:
         with self._lock:
             self.loop.set_estop(msg.data)
+        self._estop_fresh = True  # the zero command goes out now, not at the next tick
+        self._wake.set()
         if msg.data:
             self.get_logger().error('e-stop: motor command zero until released and re-enabled')
 
@@ -299,6 +319,17 @@ class ForceControllerNode(Node):
 
     # The loop ----------------------------------------------------------------------------------
 
+    def _spin(self) -> None:
+        use_fifo_priority(self._p['loop_priority'])  # refused: the loop thread says so
+        try:
+            spin_until(self._executor, self.context, self._stop)
+        except Exception as exc:  # noqa: BLE001 - no callback may stop the loop's inputs silently
+            if self.context.ok() and not self._stop.is_set():
+                self.internal_errors += 1
+                with self._lock:
+                    self.loop.trip(f'internal error: {type(exc).__name__}: {exc}')
+                self._wake.set()
+
     def _run(self) -> None:
         refused = use_fifo_priority(self._p['loop_priority'])
         self.loop_priority = 0 if refused else self._p['loop_priority']
@@ -308,24 +339,17 @@ class ForceControllerNode(Node):
         period = 1.0 / self._p['rate']
         next_tick = time.monotonic() + period
         while not self._stop.is_set():
-            # Wait for the next tick, taking force samples meanwhile (each wakes a step).
-            try:
-                self._executor.spin_once(timeout_sec=max(next_tick - time.monotonic(), 0.0))
-                if self._sample_fresh:
-                    # The executor runs events in their order of arrival: an e-stop or a
-                    # disable that came just behind this sample is taken before its step.
-                    for _ in range(DRAIN_BEFORE_STEP):
-                        self._executor.spin_once(timeout_sec=0.0)
-            except Exception:  # noqa: BLE001 - the context is going away: stop stepping
-                if not self.context.ok():
-                    break
+            # Wait for the next tick; a force sample (or an e-stop) wakes a step sooner.
+            self._wake.wait(max(next_tick - time.monotonic(), 0.0))
+            self._wake.clear()
             if self._stop.is_set():
                 break
             woken_by_sample, self._sample_fresh = self._sample_fresh, False
+            woken_by_estop, self._estop_fresh = self._estop_fresh, False
             now = time.monotonic()
             timed_out = now >= next_tick
-            if not timed_out and not woken_by_sample:
-                continue  # woken for something else (e.g. a guard condition): no step
+            if not (timed_out or woken_by_sample or woken_by_estop):
+                continue  # woken for something else (the stop): no step
             if timed_out:
                 self.period_errors.append(abs(now - next_tick))
                 next_tick += period
@@ -361,9 +385,12 @@ class ForceControllerNode(Node):
             sample = self._sample
             values = [self._setpoint, sample[1] if sample else math.nan, math.nan, 0.0,
                       0.0, 0.0, 0.0, 0.0]
-        self._state_pub.publish(JointState(
-            header=conversions.header(time.time_ns(), ''), name=STATE_NAMES,
-            position=[float(v) if math.isfinite(v) else math.nan for v in values]))
+        # One message, refilled: building a JointState costs twice what filling one does.
+        state = self._state_msg
+        state.header.stamp.sec, state.header.stamp.nanosec = divmod(time.time_ns(),
+                                                                    1_000_000_000)
+        state.position = [float(v) if math.isfinite(v) else math.nan for v in values]
+        self._state_pub.publish(state)
         if out.fault != self._fault_reported:
             self._publish_fault()
 
@@ -428,6 +455,7 @@ class ForceControllerNode(Node):
     def stop_motor(self) -> None:
         """Stop the loop thread, then write a zero, unarmed command straight to the driver."""
         self._stop.set()
+        self._wake.set()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=2.0)
         for _ in range(2):  # twice: one lost to a glitch still leaves the other
@@ -438,6 +466,9 @@ class ForceControllerNode(Node):
         self.stop_motor()
         self._reader.stop()
         self.link.close()
+        self._executor.wake()
+        if self._events_thread.is_alive():
+            self._events_thread.join(timeout=2.0)
         release_executor(self._executor, self)
         super().destroy_node()
 

@@ -81,7 +81,7 @@ class ImuDriverNode(Node):
                                 accel_range=p['accel_range'])
         self.filter = OrientationFilter(FilterGains(
             p['filter_gain'], p['filter_bias_gain'], p['filter_accel_rejection']))
-        self._raw_msg = self._data_msg = None
+        self._raw_out = self._data_out = None
         self._make_templates()
         self._raw_pub = self.create_publisher(Imu, 'imu/data_raw', qos_profile_sensor_data)
         self._data_pub = self.create_publisher(Imu, 'imu/data', qos_profile_sensor_data)
@@ -224,11 +224,11 @@ class ImuDriverNode(Node):
 
     def _make_templates(self) -> None:
         p = self._p
-        self._raw_msg = conversions.imu_template(
-            p['frame_id'], p['linear_acceleration_stddev'], p['angular_velocity_stddev'], None)
-        self._data_msg = conversions.imu_template(
+        self._raw_out = conversions.ImuEncoder(conversions.imu_template(
+            p['frame_id'], p['linear_acceleration_stddev'], p['angular_velocity_stddev'], None))
+        self._data_out = conversions.ImuEncoder(conversions.imu_template(
             p['frame_id'], p['linear_acceleration_stddev'], p['angular_velocity_stddev'],
-            p['orientation_stddev'])
+            p['orientation_stddev']))
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
         # rclpy has checked types and ranges; what is left is what only we know.
@@ -381,8 +381,7 @@ class ImuDriverNode(Node):
             self.filter.reset()  # its bias estimate was learnt against the old calibration
         calibration = self.calibration
         gb, ao = calibration.gyro_bias, calibration.accel_offset
-        raw_msg, data_msg = self._raw_msg, self._data_msg
-        fill = conversions.fill_imu
+        raw, data = self._raw_out.encode, self._data_out.encode
         handover = self._handover
         for stamp_ns, sample in samples:
             accel, gyro = sample.accel, sample.gyro
@@ -398,9 +397,8 @@ class ImuDriverNode(Node):
             last = self._last_stamp_ns
             self.filter.update(gyro, accel, 0.0 if last is None else (stamp_ns - last) * 1e-9)
             self._last_stamp_ns = self._last_published_ns = stamp_ns
-            self._raw_pub.publish(fill(raw_msg, stamp_ns, accel, gyro))
-            self._data_pub.publish(fill(data_msg, stamp_ns, accel, gyro,
-                                        self.filter.orientation()))
+            self._raw_pub.publish(raw(stamp_ns, accel, gyro))
+            self._data_pub.publish(data(stamp_ns, accel, gyro, self.filter.orientation()))
             if stamp_ns >= self._next_temperature_ns:
                 self._next_temperature_ns = stamp_ns + self._temperature_period_ns
                 self._temperature_pub.publish(conversions.temperature(

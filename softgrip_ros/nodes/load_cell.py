@@ -28,6 +28,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from softgrip_ros import conversions
+from softgrip_ros.control.realtime import PRIORITY_RANGE
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.hx711 import (
@@ -67,6 +68,11 @@ SATURATION_HOLD = 2.0
 
 class LoadCellNode(Node):
     """One load cell; see the module docstring."""
+
+    @property
+    def process_priority(self) -> int:
+        """SCHED_FIFO priority for this node's whole process under run_node."""
+        return self._p['priority']
 
     def __init__(self, **kwargs) -> None:
         super().__init__('load_cell', **kwargs)
@@ -149,6 +155,9 @@ class LoadCellNode(Node):
             'rate': d.number('rate', 80.0, 'HX711 rate, samples/s: 10 or 80', 10.0, 80.0,
                              **fixed),
             'frame_id': d.string('frame_id', 'load_cell', 'frame of ~/force', **fixed),
+            'priority': d.integer('priority', 0, 'SCHED_FIFO priority of the process under '
+                                  'ros2 run, where permitted: a force loop is fed from here '
+                                  '(0: normal scheduling)', 0, PRIORITY_RANGE[1], **fixed),
             'axis': d.string('axis', 'z', 'axis of frame_id the cell measures along',
                              choices=AXES, **fixed),
             'sign': d.integer('sign', 1, '1, or -1 when the cell reads compression as negative',

@@ -29,7 +29,7 @@ from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
 #: Not recorded: parameter churn of every node says nothing about a trial.
 EXCLUDED = ('/parameter_events',)
 DISCOVERY_PERIOD = 0.5   # s
-POLL_PERIOD = 0.01       # s
+POLL_PERIOD = 0.05       # s: 50 ms of 1 kHz in a queue 2000 deep
 #: Deep enough for a 1 kHz topic through a 2 s stall of this thread (a loaded machine, a
 #: segment closing): a recorder must not drop what it is slow to take.
 DEPTH = 2000

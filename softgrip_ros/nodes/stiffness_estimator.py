@@ -30,7 +30,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
@@ -61,6 +61,10 @@ SETTING_NAMES = ('stale_timeout', 'stiffness_tolerance', 'min_grasp', 'max_condi
                  'auto_reference', 'steady_time', 'steady_tolerance', 'reference_max_external',
                  'reference_rearm')
 INPUTS = ('grasp_force', 'external_force', 'imu')
+#: The IMU queue is drained once an inverse period, but at most this often (s).
+IMU_DRAIN_MIN_PERIOD = 0.002
+#: Its depth holds this many drain periods of a 1 kHz IMU.
+IMU_DRAIN_MARGIN = 5.0
 
 
 class StiffnessEstimatorNode(Node):
@@ -130,11 +134,24 @@ class StiffnessEstimatorNode(Node):
         # Without rclpy's default QoS-event handlers: nothing to report per input that its rate
         # in diagnostics does not show already (a QoS mismatch reads as a rate of 0).
         for kind, name, callback in ((WrenchStamped, 'grasp_force', self._on_grasp),
-                                     (WrenchStamped, 'external_force', self._on_external),
-                                     (Imu, 'imu/data', self._on_imu)):
+                                     (WrenchStamped, 'external_force', self._on_external)):
             self.create_subscription(
                 kind, name, callback, sensor, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        # The 1 kHz IMU stream is taken in batches, once an inverse period, instead of one
+        # executor dispatch per sample: those dispatches were most of this node's CPU, for
+        # samples of which only one in ten starts an inverse update. The subscription is the
+        # node's own (ros2 node info shows it), but kept from the executor (no callback), and
+        # deep enough for a few periods. In arrival order, each sample goes through the same
+        # inverse() as before: the same updates, up to one period later.
+        drain_period = max(1.0 / p['inverse_rate'], IMU_DRAIN_MIN_PERIOD)
+        depth = min(max(round(IMU_DRAIN_MARGIN * 1000.0 * drain_period), 50), 2000)
+        self._imu_tap = self.create_subscription(
+            Imu, 'imu/data', _never_called,
+            QoSProfile(depth=depth, reliability=sensor.reliability, durability=sensor.durability),
+            raw=True, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        self._subscriptions.remove(self._imu_tap)  # rclpy's list that executors take work from
+        self.create_timer(drain_period, self._drain_imu)
         self.create_service(Trigger, '~/capture_reference', self._capture_service)
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -298,6 +315,19 @@ class StiffnessEstimatorNode(Node):
                 self.get_logger().error(self._last_internal_error, throttle_duration_sec=5.0)
         return take
 
+    def _drain_imu(self) -> None:
+        handle = self._imu_tap.handle
+        for _ in range(self._imu_tap.qos_profile.depth):
+            taken = handle.take_message(Imu, True)
+            if taken is None:
+                return
+            self._on_imu(taken[0])
+
+    def destroy_node(self) -> None:
+        """Destroy the IMU subscription (kept from rclpy's list), then the node."""
+        self._imu_tap.destroy()
+        super().destroy_node()
+
     def _force(self, data: bytes, which: int) -> tuple[int, float]:
         stamp, force = conversions.decode_stamped_doubles(data, 3)
         return stamp, self._signs[which] * force[self._axes[which]]
@@ -451,6 +481,10 @@ class StiffnessEstimatorNode(Node):
             f'softgrip stiffness_estimator {self.get_name()}', self.rig_file, level, text,
             values))
         self._diagnostics_pub.publish(msg)
+
+
+def _never_called(_data: bytes) -> None:
+    """Do nothing: no executor runs this callback (the IMU queue is drained instead)."""
 
 
 def main(args: list[str] | None = None) -> None:

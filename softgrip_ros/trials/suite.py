@@ -30,6 +30,9 @@ STOP_ORDER = ('grasp_force_controller', 'push_force_controller', 'stiffness_esti
 #: Pause around each node's exit in :meth:`FakeSuite.stop`: time for the others to process the
 #: discovery messages of the one that just left (milliseconds on this machine).
 STOP_SETTLE_S = 0.1
+#: The fake rig's SCHED_FIFO priority where permitted: below the load-cell readers (35) and
+#: the force loops (40), above every normal thread, as hardware would be.
+DEVICE_PRIORITY = 30
 ESTIMATOR_REMAPS = ('grasp_force:=/grasp_load_cell/force',
                     'external_force:=/push_load_cell/force')
 
@@ -90,7 +93,8 @@ class FakeSuite:
         run = self.run_dir
         rig = [f'rig_file:={self.rig_file}'] if self.rig_file else []
         table: dict[str, tuple[str, str | None, list[str], list[str]]] = {
-            'fake_rig': ('fake_rig', None, [f'run_dir:={run}', *rig],
+            'fake_rig': ('fake_rig', None, [f'run_dir:={run}', *rig,
+                                            f'device_priority:={DEVICE_PRIORITY}'],
                          [f'__node:={self.rig_name}']),
             'imu_driver': ('imu_driver', 'imu_fake_rig.yaml',
                            [f'port:={run / "imu"}', "calibration_file:=''",

@@ -42,3 +42,36 @@ def test_the_thread_runs_fifo_where_permitted_else_says_why():
         assert policy == os.SCHED_FIFO
     # Only the asking thread changed: this one (and so the process's others) did not.
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+PROCESS_CHILD = """
+import os, sys, threading
+from softgrip_ros.control.realtime import use_fifo_priority_for_process
+gate = threading.Event()
+before = threading.Thread(target=gate.wait)
+before.start()
+answer = use_fifo_priority_for_process(int(sys.argv[1]))
+after = []
+later = threading.Thread(target=lambda: after.append(os.sched_getscheduler(0)))
+later.start()
+later.join()
+policies = {os.sched_getscheduler(int(t)) for t in os.listdir('/proc/self/task')}
+gate.set()
+before.join()
+print(repr(answer), sorted(policies), after[0])
+"""
+
+
+@pytest.mark.parametrize('priority', [0, 12])
+def test_the_whole_process_runs_fifo_threads_started_before_and_after(priority):
+    import ast
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, '-c', PROCESS_CHILD, str(priority)],
+                         capture_output=True, text=True, timeout=60, check=True).stdout.split()
+    answer = ast.literal_eval(out[0])
+    wanted = os.SCHED_OTHER if priority == 0 or answer else os.SCHED_FIFO
+    if answer:
+        assert 'not permitted' in answer
+    assert out[1:] == [f'[{wanted}]', str(wanted)], out

@@ -29,6 +29,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
 import pytest
 from rcl_interfaces.srv import SetParameters
 import rclpy
@@ -42,6 +43,7 @@ from suite_watch import SHORT, softgrip
 from waiting import wait_for
 import yaml
 
+from softgrip_ros.resources import config_file
 from softgrip_ros.trials.bag import bag_counts, read_bag, typestore
 from softgrip_ros.trials.suite import FakeSuite
 
@@ -404,6 +406,52 @@ def _after_clearing(rig: Rig, row: Row, name: str) -> None:
     now = time.time()
     for status in STATUS.values():
         assert wait_for(lambda s=status: probe.since(s, now), 5), (row.id, status, 'silent')
+
+
+def _stamp(message) -> float:
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+def test_a_frozen_load_cell_process_zeroes_its_motor_within_stale_timeout_and_a_period(rig):
+    # Promise 1 with the reader itself stopped (SIGSTOP): nothing in it can say anything. The
+    # loop must see its data age and write exactly zero within stale_timeout of the last
+    # sample's stamp plus one loop period (the controller's own clock, on its ~/state stamps),
+    # allowing the 0.5 ms by which a tick may wake late (the loop's period-error goal).
+    config = yaml.safe_load(config_file('force_controllers.yaml').read_text())
+    params = config['/**/grasp_force_controller']['ros__parameters']
+    bound = params['stale_timeout'] + 1.0 / params['rate'] + 0.0005
+    probe = rig.probe
+    samples: list[float] = []
+    states: list[tuple[float, float]] = []
+    subscriptions = [
+        probe.node.create_subscription(WrenchStamped, '/grasp_load_cell/force',
+                                       lambda m: samples.append(_stamp(m)),
+                                       qos_profile_sensor_data),
+        probe.node.create_subscription(JointState, '/grasp_force_controller/state',
+                                       lambda m: states.append((_stamp(m), m.position[3])),
+                                       qos_profile_sensor_data)]
+    process = rig.suite.processes['grasp_load_cell'].process
+    try:
+        probe.drive()
+        assert wait_for(lambda: len(samples) > 20 and states and states[-1][1] > 0.0, 10)
+        process.send_signal(signal.SIGSTOP)
+        frozen = time.time()
+        try:
+            assert wait_for(lambda: any(t > frozen and c == 0.0 for t, c in states), 5)
+            time.sleep(0.5)   # it stays at zero while the reader is frozen
+            held = [c for t, c in states if t > frozen + 0.3]
+        finally:
+            process.send_signal(signal.SIGCONT)
+        last = max(samples)
+        first_zero = next(t for t, c in states if t > last and c == 0.0)
+        assert first_zero - last <= bound, (first_zero - last, bound)
+        assert first_zero - last >= params['stale_timeout'] - 0.001   # and not before
+        assert held and all(c == 0.0 for c in held)
+        assert 'stale' in probe.latest[STATUS['grasp']].message
+        probe.drive()   # re-armed, it drives again
+    finally:
+        for subscription in subscriptions:
+            probe.node.destroy_subscription(subscription)
 
 
 def test_an_interrupted_trial_leaves_zero_commands_and_a_complete_bag(rig):
