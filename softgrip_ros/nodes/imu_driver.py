@@ -63,6 +63,8 @@ from softgrip_ros.trials.calibration import (
 TRANSPORTS = ('i2c', 'serial', 'sim')
 #: Identical consecutive readings that mark a frozen sensor: real data always carries noise.
 FROZEN_AFTER = 50
+#: s a sample of a burst may be held back to publish the burst at its sampling pace.
+PACE_LIMIT = 0.006
 
 
 class ImuDriverNode(Node):
@@ -383,7 +385,17 @@ class ImuDriverNode(Node):
         gb, ao = calibration.gyro_bias, calibration.accel_offset
         raw, data = self._raw_out.encode, self._data_out.encode
         handover = self._handover
+        # A read brings a burst (a board sends on its USB poll, a FIFO is read in blocks):
+        # published at once, its samples reach a default sensor-data subscriber (depth 5)
+        # faster than it takes them, as `ros2 topic hz` shows. Each is published as far
+        # after the first as it was sampled after it, unless that is more than PACE_LIMIT
+        # after the read (a driver catching up publishes at once).
+        first_ns, read_at = samples[0][0], time.monotonic()
         for stamp_ns, sample in samples:
+            due = read_at + (stamp_ns - first_ns) * 1e-9
+            wait = due - time.monotonic()
+            if 0.0 < wait and due - read_at <= PACE_LIMIT:
+                time.sleep(wait)
             accel, gyro = sample.accel, sample.gyro
             if handover.active:
                 handover.offer(gyro, accel)
