@@ -326,8 +326,8 @@ def summary_table(summary: dict[str, Any]) -> str:
         label = key.removesuffix('_pct').replace('_', ' ')
         verdict = ''
         if claim is not None and summary[key] is not None:
-            beaten = 'beaten' if summary[key] < claim else 'not beaten'
-            verdict = f' (paper: < {claim:g} %: {beaten})'
+            # A simulation's figure beside a hardware paper's: put side by side, not ranked.
+            verdict = f" (the paper's hardware: < {claim:g} %)"
         lines.append(f'{label}: {_pct(summary[key])}{verdict}')
     return '\n'.join(lines)
 
