@@ -93,6 +93,11 @@ from softgrip_ros.nodes import _common
 class SlowToStop(rclpy.node.Node):
     def __init__(self):
         super().__init__('slow_to_stop')
+        # 'up' once it spins: a signal sent on 'up' then never lands inside the constructor.
+        self._up = self.create_timer(0.01, self._say_up)
+
+    def _say_up(self):
+        self._up.cancel()
         print('up', flush=True)
 
     def destroy_node(self):
