@@ -41,6 +41,10 @@ TEARDOWN_BOUND_S = 12.0
 #: The signals that stop a node; after the first, both are ignored.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _tearing_down = threading.Event()
+#: Set while run_node's main thread spins or waits; a stop signal then only ends the spin.
+_spinning = threading.Event()
+#: Set by the first stop signal.
+_stop_requested = threading.Event()
 
 
 def _one_line(exc: Exception) -> str:
@@ -75,6 +79,7 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         for number, handler in previous.items():
             signal.signal(number, handler if handler is not None else signal.SIG_DFL)
         _tearing_down.clear()
+        _stop_requested.clear()
 
 
 def _on_stop_signal(number: int, frame: object) -> None:
@@ -87,7 +92,12 @@ def _on_stop_signal(number: int, frame: object) -> None:
     """
     for stop_signal in STOP_SIGNALS:
         signal.signal(stop_signal, signal.SIG_IGN)
-    if not _tearing_down.is_set():
+    _stop_requested.set()
+    # While the node spins, the spin ends by itself (rclpy's handler shut the context down,
+    # and the spin also looks at _stop_requested): raised there, the KeyboardInterrupt would
+    # land in whichever callback is running, which the EventsExecutor reports as a fatal
+    # error of that callback instead of passing it on.
+    if not _tearing_down.is_set() and not _spinning.is_set():
         raise KeyboardInterrupt
 
 
@@ -103,8 +113,9 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
     try:
         node = make_node()
         _raise_priority(node)
+        _spinning.set()
         if getattr(node, 'spun_by_own_thread', False):
-            wait_for_shutdown(node.context)
+            wait_for_shutdown(node.context, _stop_requested)
         else:
             # rclpy's default executor rebuilds its wait set from every entity of the node, in
             # Python, for each callback it runs: at the suite's rates (1 kHz of IMU, 500 Hz
@@ -112,7 +123,7 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
             # middleware reports them and dispatches them from C++ (docs/BENCH.md).
             executor = EventsExecutor(context=node.context)
             executor.add_node(node)
-            spin_until(executor, node.context)
+            spin_until(executor, node.context, _stop_requested)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError as exc:
@@ -127,6 +138,7 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
         print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
         raise SystemExit(1) from None
     finally:
+        _spinning.clear()
         with teardown_guard(TEARDOWN_BOUND_S):
             if executor is not None:
                 release_executor(executor, node)
@@ -178,11 +190,12 @@ def spin_until(executor: Any, context: Any, stop: threading.Event | None = None)
         pass  # the context shut down during the wait: the end asked for
 
 
-def wait_for_shutdown(context: Any) -> None:
-    """Block until ``context`` shuts down (a stop signal), spinning nothing."""
+def wait_for_shutdown(context: Any, stop: threading.Event | None = None) -> None:
+    """Block until ``context`` shuts down or ``stop`` is set, spinning nothing."""
     done = threading.Event()
     context.on_shutdown(done.set)
-    while context.ok() and not done.wait(SPIN_SLICE):
+    while (context.ok() and not (stop is not None and stop.is_set())
+           and not done.wait(SPIN_SLICE)):
         pass
 
 
