@@ -116,6 +116,8 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
         _spinning.set()
         if getattr(node, 'spun_by_own_thread', False):
             wait_for_shutdown(node.context, _stop_requested)
+        elif getattr(node, 'default_executor', False):
+            rclpy.spin(node)   # ends when rclpy's signal handler shuts the context down
         else:
             # rclpy's default executor rebuilds its wait set from every entity of the node, in
             # Python, for each callback it runs: at the suite's rates (1 kHz of IMU, 500 Hz

@@ -73,6 +73,11 @@ def _degrees(vector: Any) -> tuple[float, float, float]:
 class DashboardNode(Node):
     """Feeds the dashboard's board from the suite's topics and runs its controls."""
 
+    #: run_node spins it on rclpy's default executor, not the EventsExecutor: under the
+    #: EventsExecutor its teardown hung in destroy_subscription (of the tap node) until the
+    #: watchdog ended it with exit 1, a cause not yet found. Its CPU is the frame timer's.
+    default_executor = True
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('dashboard', **kwargs)
         d = Declarer(self)
