@@ -13,6 +13,7 @@ driver's own command timeout zeroes the motor whenever commands stop.
 
 from __future__ import annotations
 
+import gc
 import os
 
 try:
@@ -47,13 +48,15 @@ def use_fifo_priority(priority: int) -> str:
 
 
 def use_fifo_priority_for_process(priority: int) -> str:
-    """Put every thread of this process under SCHED_FIFO at ``priority``; return '' or why not.
+    """Put this process's threads under SCHED_FIFO at ``priority`` or higher; '' or why not.
 
     For a process on a force path (a load-cell reader, the emulated boards, a force loop)
     whose other threads are light: a real-time thread that waits for the interpreter lock or
     for a middleware thread of its own process waits for that thread's turn on a busy core,
-    unless that thread is real-time too. Threads started later inherit the policy. Linux
-    only (/proc/self/task); elsewhere, the calling thread alone. 0 asks for nothing.
+    unless that thread is real-time too. A thread already under SCHED_FIFO at a higher
+    priority keeps it (a force loop stays above its own process's inputs). Threads started
+    later inherit the policy of the thread that starts them. Linux only (/proc/self/task);
+    elsewhere, the calling thread alone. 0 asks for nothing.
     """
     if priority == 0:
         return ''
@@ -62,12 +65,30 @@ def use_fifo_priority_for_process(priority: int) -> str:
         return refused
     for tid in os.listdir('/proc/self/task'):
         try:
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+            thread = int(tid)
+            if (os.sched_getscheduler(thread) == os.SCHED_FIFO
+                    and os.sched_getparam(thread).sched_priority >= priority):
+                continue
+            os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(priority))
         except ProcessLookupError:
             continue  # a thread that ended meanwhile
         except OSError as exc:
             return f'thread {tid} refused: {exc.strerror or exc}'
     return ''
+
+
+def freeze_startup_objects() -> None:
+    """Leave every object made so far out of the garbage collector's later full passes.
+
+    A node's process holds some 50,000 objects once it is built (rclpy, numpy, the message
+    classes). A full collection walks every one of them while it holds the interpreter lock,
+    and no thread of the process runs meanwhile: 60 to 200 ms were measured on this project's
+    2-core machine, longer than a force loop's stale timeout. Frozen, they are never walked
+    again; later passes walk only what was made after (cyclic garbage among the frozen
+    objects is never freed: there is none worth the pause).
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def _rtprio_hint(priority: int) -> str:

@@ -26,7 +26,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from softgrip_ros.control.realtime import use_fifo_priority_for_process
+from softgrip_ros.control.realtime import freeze_startup_objects, use_fifo_priority_for_process
 from softgrip_ros.errors import ConfigError, SoftgripError
 
 #: Latched: the last value, reliably, also to subscribers that join later (calibrations, faults,
@@ -113,6 +113,9 @@ def _run_node(name: str, make_node: Callable[[], Node], args: list[str] | None) 
     try:
         node = make_node()
         _raise_priority(node)
+        # What the node is built of stays for the process's life: no full garbage collection
+        # should walk it again, stopping every thread for tens of milliseconds.
+        freeze_startup_objects()
         _spinning.set()
         if getattr(node, 'spun_by_own_thread', False):
             wait_for_shutdown(node.context, _stop_requested)

@@ -76,8 +76,14 @@ class ForceControllerNode(Node):
 
     @property
     def process_priority(self) -> int:
-        """SCHED_FIFO priority for this node's whole process under run_node (the loop's)."""
-        return self._p['loop_priority']
+        """SCHED_FIFO priority for this node's process under run_node: one below the loop's.
+
+        Its inputs (the events thread, the middleware's threads) stay above every normal
+        thread and every load cell, while the loop thread alone holds the top priority: a tick
+        never waits for a thread of its own process to block.
+        """
+        priority = self._p['loop_priority']
+        return max(priority - 1, PRIORITY_RANGE[0]) if priority else 0
 
     def __init__(self, **kwargs) -> None:
         super().__init__('force_controller', **kwargs)
@@ -89,9 +95,10 @@ class ForceControllerNode(Node):
         self._sample: tuple[float, float] | None = None
         self._received_ns = 0
         self._setpoint = p['setpoint']
-        # Set by the force callback (the events thread), with _wake: the loop steps at once.
+        # Set by the input callbacks (the events thread), with _wake: the loop steps at once
+        # on a force sample, and on an e-stop or a setpoint.
         self._sample_fresh = False
-        self._estop_fresh = False
+        self._command_fresh = False
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.commands_written = 0
@@ -122,15 +129,16 @@ class ForceControllerNode(Node):
         self._fault_pub = self.create_publisher(String, '~/fault', LATCHED)
         self._diagnostics_pub = DiagnosticsGate(
             self.create_publisher(DiagnosticArray, '/diagnostics', 10))
-        # Two threads of this node's own, both at the loop's (real-time) priority: the events
-        # thread spins the node on rclpy's EventsExecutor (run_node leaves it to them:
-        # spun_by_own_thread), so a force sample, an e-stop, the enable service and the
-        # parameters are taken at once; the loop thread ticks at `rate` and steps at once when
-        # a sample or an e-stop wakes it. One thread doing both cost twice the CPU: an
-        # EventsExecutor spin_once costs some 65 us even when nothing comes, a tick's wait on
-        # an Event a few. rclpy's default executor (a wait set rebuilt in Python at every
-        # wake-up) cost more than the loop's whole budget. The e-stop keeps rclpy's QoS-event
-        # handlers: an e-stop publisher that cannot match must be reported.
+        # Two threads of this node's own, both real-time (the events thread one priority
+        # below the loop: process_priority). The events thread spins the node on rclpy's
+        # EventsExecutor (run_node leaves it to them: spun_by_own_thread), so a force sample,
+        # an e-stop, a setpoint, the enable service and the parameters are taken at once; the
+        # loop thread ticks at `rate` and steps at once when a sample, an e-stop or a setpoint
+        # wakes it. One thread doing both cost twice the CPU: an EventsExecutor spin_once
+        # costs some 65 us even when nothing comes, a tick's wait on an Event a few. rclpy's
+        # default executor (a wait set rebuilt in Python at every wake-up) cost more than the
+        # loop's whole budget. The e-stop keeps rclpy's QoS-event handlers: an e-stop
+        # publisher that cannot match must be reported.
         self.create_subscription(Bool, p['estop_topic'], self._on_estop, LATCHED)
         self.create_subscription(WrenchStamped, p['force_topic'], self._on_force,
                                  qos_profile_sensor_data)
@@ -274,13 +282,16 @@ class ForceControllerNode(Node):
         self._wake.set()
 
     def _on_setpoint(self, msg: Float64) -> None:
-        # Taken as it is: a non-finite setpoint trips the loop (and is reported) on its step.
+        # Taken as it is: a non-finite setpoint trips the loop (and is reported) on the step
+        # it wakes now, not at the next tick.
         self._setpoint = msg.data
+        self._command_fresh = True
+        self._wake.set()
 
     def _on_estop(self, msg: Bool) -> None:
         with self._lock:
             self.loop.set_estop(msg.data)
-        self._estop_fresh = True  # the zero command goes out now, not at the next tick
+        self._command_fresh = True  # the zero command goes out now, not at the next tick
         self._wake.set()
         if msg.data:
             self.get_logger().error('e-stop: motor command zero until released and re-enabled')
@@ -320,7 +331,7 @@ class ForceControllerNode(Node):
     # The loop ----------------------------------------------------------------------------------
 
     def _spin(self) -> None:
-        use_fifo_priority(self._p['loop_priority'])  # refused: the loop thread says so
+        use_fifo_priority(self.process_priority)  # refused: the loop thread says so
         try:
             spin_until(self._executor, self.context, self._stop)
         except Exception as exc:  # noqa: BLE001 - no callback may stop the loop's inputs silently
@@ -339,16 +350,16 @@ class ForceControllerNode(Node):
         period = 1.0 / self._p['rate']
         next_tick = time.monotonic() + period
         while not self._stop.is_set():
-            # Wait for the next tick; a force sample (or an e-stop) wakes a step sooner.
+            # Wait for the next tick; a force sample, an e-stop or a setpoint wakes a step sooner.
             self._wake.wait(max(next_tick - time.monotonic(), 0.0))
             self._wake.clear()
             if self._stop.is_set():
                 break
             woken_by_sample, self._sample_fresh = self._sample_fresh, False
-            woken_by_estop, self._estop_fresh = self._estop_fresh, False
+            woken_by_command, self._command_fresh = self._command_fresh, False
             now = time.monotonic()
             timed_out = now >= next_tick
-            if not (timed_out or woken_by_sample or woken_by_estop):
+            if not (timed_out or woken_by_sample or woken_by_command):
                 continue  # woken for something else (the stop): no step
             if timed_out:
                 self.period_errors.append(abs(now - next_tick))

@@ -46,19 +46,30 @@ def test_the_thread_runs_fifo_where_permitted_else_says_why():
 
 PROCESS_CHILD = """
 import os, sys, threading
-from softgrip_ros.control.realtime import use_fifo_priority_for_process
-gate = threading.Event()
+from softgrip_ros.control.realtime import use_fifo_priority, use_fifo_priority_for_process
+priority = int(sys.argv[1])
+gate, ready = threading.Event(), threading.Event()
 before = threading.Thread(target=gate.wait)
 before.start()
-answer = use_fifo_priority_for_process(int(sys.argv[1]))
+def above():
+    # A thread already above the process's priority (a force loop) must keep its own.
+    use_fifo_priority(priority + 5 if priority else 0)
+    ready.set()
+    gate.wait()
+higher = threading.Thread(target=above)
+higher.start()
+ready.wait()
+answer = use_fifo_priority_for_process(priority)
 after = []
 later = threading.Thread(target=lambda: after.append(os.sched_getscheduler(0)))
 later.start()
 later.join()
 policies = {os.sched_getscheduler(int(t)) for t in os.listdir('/proc/self/task')}
+kept = os.sched_getparam(higher.native_id).sched_priority
 gate.set()
 before.join()
-print(repr(answer), sorted(policies), after[0])
+higher.join()
+print(repr(answer), sorted(policies), after[0], kept)
 """
 
 
@@ -74,4 +85,22 @@ def test_the_whole_process_runs_fifo_threads_started_before_and_after(priority):
     wanted = os.SCHED_OTHER if priority == 0 or answer else os.SCHED_FIFO
     if answer:
         assert 'not permitted' in answer
-    assert out[1:] == [f'[{wanted}]', str(wanted)], out
+    assert out[1:3] == [f'[{wanted}]', str(wanted)], out
+    # Never lowered: the thread at priority + 5 stays there (0 where nothing was granted).
+    assert out[3] == ('0' if priority == 0 or answer else str(priority + 5)), out
+
+
+def test_freezing_leaves_what_was_built_out_of_later_collections():
+    import subprocess
+    import sys
+
+    child = ('import gc\n'
+             'from softgrip_ros.control.realtime import freeze_startup_objects\n'
+             'built = [[i] for i in range(20000)]\n'
+             'freeze_startup_objects()\n'
+             'frozen = gc.get_freeze_count()\n'
+             'later = [[i] for i in range(100)]\n'
+             'print(frozen >= 20000, gc.is_tracked(later[0]), gc.get_freeze_count() == frozen)\n')
+    out = subprocess.run([sys.executable, '-c', child], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split()
+    assert out == ['True', 'True', 'True'], out

@@ -2,8 +2,22 @@
 
 from __future__ import annotations
 
+import gc
+
 import pytest
 import rclpy
+
+
+@pytest.fixture(autouse=True)
+def _no_full_collection_walks_the_test_session():
+    """Freeze what the session holds so far, as run_node does for a node's own process.
+
+    A node test hosts force loops and readers in this process, beside everything pytest has
+    built up (150,000 objects and more): a full garbage collection walked them for 100 to
+    300 ms with the interpreter lock held, stopping a loop past its stale timeout.
+    """
+    gc.freeze()
+    yield
 
 
 @pytest.fixture

@@ -8,6 +8,7 @@ not armed. The closed-loop test runs the fake rig in its own process, as users d
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 import signal
 import subprocess
@@ -170,6 +171,10 @@ def test_the_loop_thread_takes_its_priority_where_permitted_and_reports_it(contr
     expected = 'normal' if probe[0] else '20'
     assert c.node.loop_priority == (0 if probe[0] else 20)
     assert wait_for(lambda: c.value('loop_priority') == expected)
+    # The loop alone at the top; the events thread, which takes its inputs, one below.
+    threads = {'loop': c.node._thread.native_id, 'events': c.node._events_thread.native_id}
+    granted = {k: os.sched_getparam(t).sched_priority for k, t in threads.items()}
+    assert granted == ({'loop': 0, 'events': 0} if probe[0] else {'loop': 20, 'events': 19})
 
 
 def test_enabling_before_any_force_sample_is_refused_and_stays_disabled(controller):
@@ -179,7 +184,7 @@ def test_enabling_before_any_force_sample_is_refused_and_stays_disabled(controll
     assert not answer.success
     assert 'no force sample yet on /nobody/force' in answer.message
     assert c.node.loop.state.value == 'disabled'
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     assert wait_for(lambda: len(c.motor.commands) > mark + 20)
     assert not any(m.armed or m.drive for m in c.motor.commands[mark:])
 
@@ -214,7 +219,7 @@ def test_a_bad_force_sample_zeroes_the_motor_at_once_and_latches(controller, bad
     c.running_at(10.0)
     c.sensor.running = False
     time.sleep(0.005)
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     c.sensor.publish(bad(time.time())[1], bad(time.time())[0])
     # The loop steps on the sample's arrival: the next command is zero (one more may have
     # been on its way while the sample crossed DDS).
@@ -230,7 +235,7 @@ def test_stale_force_data_zeroes_the_motor_one_period_after_stale_timeout(contro
     c.sensor.value = 5.0
     c.running_at(10.0)
     c.sensor.running = False
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     # The last sample may be up to its 10 ms period old already; then stale_timeout (50 ms)
     # and at most one 2 ms loop period more.
     assert_tripped(c, 'stale', mark, allowed=math.ceil((0.05 + 0.01 + T) / T) + 1)
@@ -245,7 +250,7 @@ def test_re_enabling_ramps_from_zero_never_to_the_old_command(controller):
     assert wait_for(lambda: c.node.loop.state.value == 'fault')
     c.sensor.running = True
     time.sleep(0.05)
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     assert c.enable().success
     assert wait_for(lambda: len(c.motor.armed_since(mark)) > 10)
     armed = c.motor.armed_since(mark)
@@ -261,7 +266,7 @@ def test_a_non_finite_setpoint_on_the_topic_trips_and_as_a_parameter_is_refused(
     for value in (math.nan, math.inf):
         assert not c.node.set_parameters([Parameter('setpoint', value=value)])[0].successful
         assert not c.node.set_parameters([Parameter('kp', value=value)])[0].successful
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     c.setpoint.publish(Float64(data=math.nan))
     assert_tripped(c, 'non-finite setpoint', mark)
 
@@ -270,7 +275,7 @@ def test_the_e_stop_zeroes_the_motor_and_blocks_enabling_until_released(controll
     c = controller()
     c.sensor.value = 5.0
     c.running_at(10.0)
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     c.estop.publish(Bool(data=True))
     assert_tripped(c, 'e-stop', mark)
     response = c.enable()
@@ -289,7 +294,7 @@ def test_a_lost_motor_link_faults_reconnects_and_stays_disabled(controller):
     assert 'motor link lost' in c.node.loop.fault
     c.motor.port.plug()
     assert wait_for(lambda: c.node.link.state.value == 'connected')
-    mark = len(c.motor.commands)
+    mark = len(c.motor.commands)  # what was written while unplugged never arrived
     assert wait_for(lambda: len(c.motor.commands) > mark + 50)
     assert not c.motor.armed_since(mark)  # reconnected, and still zero until re-enabled
 
@@ -302,7 +307,7 @@ def test_destroying_the_node_writes_zero_last_and_a_loop_error_zeroes_the_motor(
     def broken(*args):
         raise RuntimeError('a bug in the law')
     c.node.loop.law.step = broken
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     assert wait_for(lambda: c.node.loop.state.value == 'fault')
     assert 'internal error' in c.node.loop.fault and c.node.internal_errors >= 1
     assert wait_for(lambda: len(c.motor.commands) > mark + 10)
@@ -477,7 +482,7 @@ def test_disabling_zeroes_every_command_after_the_answer(controller):
     response = c.enable(False)
     assert response.success
     time.sleep(0.02)  # what was written before the answer may still be on its way to the reader
-    mark = len(c.motor.commands)
+    mark = c.node.commands_written
     assert wait_for(lambda: len(c.motor.commands) > mark + 20)
     assert not c.motor.armed_since(mark)
     assert c.node.loop.state.value == 'disabled'
