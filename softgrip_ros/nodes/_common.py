@@ -193,6 +193,27 @@ def spin_until(executor: Any, context: Any, stop: threading.Event | None = None)
             executor.spin_once(timeout_sec=SPIN_SLICE)
     except ExternalShutdownException:
         pass  # the context shut down during the wait: the end asked for
+    except RuntimeError:
+        # rclpy's signal handler shuts the context down from its own thread, and a callback
+        # running meanwhile fails to publish or take ("context is invalid"): that is the
+        # shutdown asked for, not an error. With the context still up, it is one.
+        if context.ok():
+            raise
+
+
+@contextmanager
+def unless_shut_down(context: Any) -> Iterator[None]:
+    """Let a callback's rclpy call fail quietly once ``context`` has shut down meanwhile.
+
+    For callbacks that publish at a high rate: a stop signal shuts the context down from
+    rclpy's own thread, and the executor would report the failed publish as a fatal error of
+    the callback. Any error with the context still up goes on.
+    """
+    try:
+        yield
+    except RuntimeError:
+        if context.ok():
+            raise
 
 
 def wait_for_shutdown(context: Any, stop: threading.Event | None = None) -> None:

@@ -30,7 +30,7 @@ from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
 from softgrip_ros.devices import protocol
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.model.rig import load_rig
-from softgrip_ros.nodes._common import run_node
+from softgrip_ros.nodes._common import run_node, unless_shut_down
 from softgrip_ros.resources import config_file
 from softgrip_ros.sim.fake_rig import LOAD_CELLS, MOTORS, PORT_NAMES, FakeRig
 
@@ -222,6 +222,10 @@ class FakeRigNode(Node):
             self.get_logger().error(f'the fake rig stopped: {exc}')
 
     def _publish_truth(self) -> None:
+        with unless_shut_down(self.context):
+            self._publish_truth_now()
+
+    def _publish_truth_now(self) -> None:
         with self.rig.lock:  # a consistent snapshot: the sim thread mutates the state in place
             m = self.rig.last
             rods = (self.rig.physics.state.rod_position.copy(),

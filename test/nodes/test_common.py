@@ -149,3 +149,55 @@ def test_a_teardown_that_hangs_dumps_its_stacks_and_exits_1():
     assert code == 1, (out, err)
     assert 'Timeout (0:00:01)!' in err and 'destroy_node' in err, err
     assert 'destroyed' not in out
+
+
+def _spin_with_a_failing_timer(shut_down_first: bool) -> None:
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from std_msgs.msg import String
+
+    from softgrip_ros.nodes._common import release_executor, spin_until
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('spin_until_probe', context=context)
+    publisher = node.create_publisher(String, '~/late', 10)
+
+    def tick() -> None:
+        if shut_down_first:
+            context.shutdown()  # as rclpy's signal handler does, from its own thread
+            publisher.publish(String(data='after the shutdown'))
+        else:
+            raise RuntimeError('a bug in a callback')
+    node.create_timer(0.01, tick)
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    try:
+        spin_until(executor, context)
+    finally:
+        release_executor(executor, node)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_callback_failing_because_the_context_shut_down_ends_the_spin_quietly():
+    import pytest
+
+    _spin_with_a_failing_timer(shut_down_first=True)  # returns: the shutdown asked for
+    with pytest.raises(RuntimeError, match='a bug'):
+        _spin_with_a_failing_timer(shut_down_first=False)
+
+
+def test_unless_shut_down_passes_errors_on_while_the_context_is_up():
+    import pytest
+    import rclpy
+
+    from softgrip_ros.nodes._common import unless_shut_down
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    with pytest.raises(RuntimeError, match='up'), unless_shut_down(context):
+        raise RuntimeError('context still up')
+    context.shutdown()
+    with unless_shut_down(context):
+        raise RuntimeError('publisher context is invalid')
