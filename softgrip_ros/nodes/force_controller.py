@@ -29,7 +29,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -95,11 +97,9 @@ class ForceControllerNode(Node):
         self._sample: tuple[float, float] | None = None
         self._received_ns = 0
         self._setpoint = p['setpoint']
-        # Set by the input callbacks (the events thread), with _wake: the loop steps at once
-        # on a force sample, and on an e-stop or a setpoint.
-        self._sample_fresh = False
+        # Set by the events thread's callbacks (a setpoint, the e-stop's second path), with
+        # _wake_loop: the loop steps at once. Force samples and the e-stop the loop takes itself.
         self._command_fresh = False
-        self._wake = threading.Event()
         self._stop = threading.Event()
         self.commands_written = 0
         self.write_failures = 0
@@ -130,18 +130,28 @@ class ForceControllerNode(Node):
         self._diagnostics_pub = DiagnosticsGate(
             self.create_publisher(DiagnosticArray, '/diagnostics', 10))
         # Two threads of this node's own, both real-time (the events thread one priority
-        # below the loop: process_priority). The events thread spins the node on rclpy's
-        # EventsExecutor (run_node leaves it to them: spun_by_own_thread), so a force sample,
-        # an e-stop, a setpoint, the enable service and the parameters are taken at once; the
-        # loop thread ticks at `rate` and steps at once when a sample, an e-stop or a setpoint
-        # wakes it. One thread doing both cost twice the CPU: an EventsExecutor spin_once
-        # costs some 65 us even when nothing comes, a tick's wait on an Event a few. rclpy's
-        # default executor (a wait set rebuilt in Python at every wake-up) cost more than the
-        # loop's whole budget. The e-stop keeps rclpy's QoS-event handlers: an e-stop
-        # publisher that cannot match must be reported.
+        # below the loop: process_priority). The loop thread takes the force path's inputs
+        # itself: it waits on a wait set of the force samples, the e-stop and a guard
+        # condition, until the next tick or a sample, whichever comes first, so a command
+        # follows its sample at once and nothing else can hold a sample back. The events
+        # thread spins the node on rclpy's EventsExecutor (run_node leaves it to them:
+        # spun_by_own_thread) for the setpoint, the enable service, the parameters and
+        # diagnostics. A service answer can block that thread for up to 100 ms (rmw_fastrtps
+        # waits for a new client's response reader to match, as every `ros2 param get`
+        # brings one): with the samples behind it, that was a stale-data trip.
+        taps = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self._force_tap = self.create_subscription(
+            WrenchStamped, p['force_topic'], _taken_by_the_loop, qos_profile_sensor_data,
+            raw=True, event_callbacks=taps)
+        self._estop_tap = self.create_subscription(Bool, p['estop_topic'], _taken_by_the_loop,
+                                                   LATCHED, event_callbacks=taps)
+        for tap in (self._force_tap, self._estop_tap):
+            self._subscriptions.remove(tap)  # rclpy's list that executors take work from
+        self._axis_index = AXES.index(p['axis'])
+        self._wake_guard = _rclpy.GuardCondition(self.context.handle)
+        # The e-stop also through the executor: it keeps rclpy's QoS-event handlers (an
+        # e-stop publisher that cannot match must be reported), and is a second path.
         self.create_subscription(Bool, p['estop_topic'], self._on_estop, LATCHED)
-        self.create_subscription(WrenchStamped, p['force_topic'], self._on_force,
-                                 qos_profile_sensor_data)
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)
         group = MutuallyExclusiveCallbackGroup()
         self._enable_service = self.create_service(SetBool, '~/enable', self._on_enable,
@@ -274,26 +284,43 @@ class ForceControllerNode(Node):
 
     # Inputs ------------------------------------------------------------------------------------
 
-    def _on_force(self, msg: WrenchStamped) -> None:
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self._sample = (stamp, float(getattr(msg.wrench.force, self._p['axis'])))
-        self._received_ns = time.monotonic_ns()
-        self._sample_fresh = True  # step now: the command follows its sample at once
-        self._wake.set()
+    def _wake_loop(self) -> None:
+        self._wake_guard.trigger_guard_condition()
+
+    def _take_inputs(self, wait_set: object, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for an input, take every one waiting; True on a sample."""
+        wait_set.clear_entities()
+        wait_set.add_subscription(self._force_tap.handle)
+        wait_set.add_subscription(self._estop_tap.handle)
+        wait_set.add_guard_condition(self._wake_guard)
+        wait_set.wait(max(round(timeout_s * 1e9), 0))
+        newest = None
+        while (taken := self._force_tap.handle.take_message(WrenchStamped, True)) is not None:
+            newest = taken[0]
+        if newest is not None:
+            stamp_ns, force = conversions.decode_stamped_doubles(newest, 3)
+            self._sample = (stamp_ns * 1e-9, force[self._axis_index])
+            self._received_ns = time.monotonic_ns()
+        while (taken := self._estop_tap.handle.take_message(Bool, False)) is not None:
+            self._on_estop(taken[0], wake=False)
+            self._command_fresh = True
+        return newest is not None
 
     def _on_setpoint(self, msg: Float64) -> None:
         # Taken as it is: a non-finite setpoint trips the loop (and is reported) on the step
         # it wakes now, not at the next tick.
         self._setpoint = msg.data
         self._command_fresh = True
-        self._wake.set()
+        self._wake_loop()
 
-    def _on_estop(self, msg: Bool) -> None:
+    def _on_estop(self, msg: Bool, wake: bool = True) -> None:
         with self._lock:
+            changed = msg.data != self.loop.estop
             self.loop.set_estop(msg.data)
-        self._command_fresh = True  # the zero command goes out now, not at the next tick
-        self._wake.set()
-        if msg.data:
+        if wake:  # from the events thread: the zero command goes out now, not at the next tick
+            self._command_fresh = True
+            self._wake_loop()
+        if msg.data and changed:  # the loop's tap and the executor both bring it: say it once
             self.get_logger().error('e-stop: motor command zero until released and re-enabled')
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
@@ -339,7 +366,7 @@ class ForceControllerNode(Node):
                 self.internal_errors += 1
                 with self._lock:
                     self.loop.trip(f'internal error: {type(exc).__name__}: {exc}')
-                self._wake.set()
+                self._wake_loop()
 
     def _run(self) -> None:
         refused = use_fifo_priority(self._p['loop_priority'])
@@ -349,13 +376,22 @@ class ForceControllerNode(Node):
                                       'the loop runs at normal priority')
         period = 1.0 / self._p['rate']
         next_tick = time.monotonic() + period
+        wait_set = _rclpy.WaitSet(2, 1, 0, 0, 0, 0, self.context.handle)
         while not self._stop.is_set():
             # Wait for the next tick; a force sample, an e-stop or a setpoint wakes a step sooner.
-            self._wake.wait(max(next_tick - time.monotonic(), 0.0))
-            self._wake.clear()
+            try:
+                woken_by_sample = self._take_inputs(wait_set, next_tick - time.monotonic())
+            except Exception as exc:  # noqa: BLE001 - inputs lost; the ticks (and zeros) go on
+                woken_by_sample = False
+                if self.context.ok():  # not the shutdown: a bug, which trips the loop
+                    self.internal_errors += 1
+                    with self._lock:
+                        self.loop.trip(f'internal error: {type(exc).__name__}: {exc}')
+                # Shut down: until the node is destroyed (zero written) the loop ticks on its
+                # last data, and trips once that is stale.
+                self._stop.wait(max(next_tick - time.monotonic(), 0.0))
             if self._stop.is_set():
                 break
-            woken_by_sample, self._sample_fresh = self._sample_fresh, False
             woken_by_command, self._command_fresh = self._command_fresh, False
             now = time.monotonic()
             timed_out = now >= next_tick
@@ -466,7 +502,7 @@ class ForceControllerNode(Node):
     def stop_motor(self) -> None:
         """Stop the loop thread, then write a zero, unarmed command straight to the driver."""
         self._stop.set()
-        self._wake.set()
+        self._wake_loop()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=2.0)
         for _ in range(2):  # twice: one lost to a glitch still leaves the other
@@ -481,7 +517,14 @@ class ForceControllerNode(Node):
         if self._events_thread.is_alive():
             self._events_thread.join(timeout=2.0)
         release_executor(self._executor, self)
+        for tap in (self._force_tap, self._estop_tap):  # not in rclpy's list: ours to destroy
+            tap.destroy()
+        self._wake_guard.destroy_when_not_in_use()
         super().destroy_node()
+
+
+def _taken_by_the_loop(_message: object) -> None:
+    """Never called: the loop thread takes these subscriptions' messages itself."""
 
 
 def main(args: list[str] | None = None) -> None:

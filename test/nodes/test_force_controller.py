@@ -271,6 +271,38 @@ def test_a_non_finite_setpoint_on_the_topic_trips_and_as_a_parameter_is_refused(
     assert_tripped(c, 'non-finite setpoint', mark)
 
 
+def test_a_held_events_thread_holds_back_no_force_sample_and_trips_nothing(controller):
+    # What a service answer to a new client does (rmw_fastrtps waits up to 100 ms for the
+    # client's response reader to match; every `ros2 param get` brings one): the thread that
+    # answers is held. The loop takes its samples itself, so they keep coming meanwhile.
+    from rcl_interfaces.msg import SetParametersResult
+    from rcl_interfaces.srv import SetParameters
+
+    c = controller()
+    c.sensor.value = 5.0
+    c.running_at(10.0)
+    held = threading.Event()
+
+    def slow(_params):
+        held.set()
+        time.sleep(0.3)  # six stale_timeouts of this test's controller
+        return SetParametersResult(successful=True)
+    c.node.add_on_set_parameters_callback(slow)
+    client = c.probe.create_client(SetParameters, '/force_controller/set_parameters')
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(SetParameters.Request(
+        parameters=[Parameter('kp', value=0.5).to_parameter_msg()]))
+    assert wait_for(held.is_set)
+    stamps = set()
+    until = time.monotonic() + 0.25
+    while time.monotonic() < until:
+        stamps.add(c.node._sample[0])
+        time.sleep(0.01)
+    assert wait_for(future.done)
+    assert c.node.loop.state.value == 'running', c.node.loop.fault
+    assert len(stamps) >= 10, stamps  # the sensor's 100 Hz went on reaching the loop
+
+
 def test_the_e_stop_zeroes_the_motor_and_blocks_enabling_until_released(controller):
     c = controller()
     c.sensor.value = 5.0
