@@ -113,9 +113,12 @@ class Inference:
         self.unexplained = unexplained
 
 
-#: The inverse rebuilds at a tenth of the forward's tolerance: its loads come from its own
-#: last answer, a fixed point that this keeps to about 0.1 % of F1.
+#: The inverse's builds are on a grid of F1 a tenth of the forward's tolerance fine: its loads
+#: come from its own last answer, a fixed point that this keeps to about 0.1 % of F1.
 INVERSE_TOLERANCE = 0.1
+#: Inverse builds kept (grasp force, F1 on the grid): an F1 sweep at one grasp force needs a
+#: few hundred; the IMU's noise moves the answer between neighbours many times a second.
+INVERSE_CACHE = 1024
 
 
 @dataclass(frozen=True)
@@ -259,9 +262,10 @@ class StiffnessEstimator:
         self._direction = direction.tolist()
         self._moment_per_newton = np.cross(point, direction).tolist()
         self.build: Build | None = None
-        # With load sharing the inverse has a build of its own, at the F1 it inferred last:
-        # the forward one follows the push load cell, which the inverse must not lean on.
-        self._inverse: Build | None = None
+        # With load sharing the inverse has builds of its own, at the F1 it inferred last (on
+        # a grid, kept): the forward one follows the push load cell, which the inverse must
+        # not lean on.
+        self._inverse_builds: dict[tuple[float, int], Build] = {}
         self._inferred = 0.0
         self.builds = 0
         self.withheld: Counter[str] = Counter()
@@ -456,19 +460,20 @@ class StiffnessEstimator:
     def _inverse_build(self, forward: Build) -> Build:
         if self.model.load_sharing != 'balance':
             return forward
-        inferred = self._inferred
-        current = self._inverse
-        if (current is None or current.grasp_force != forward.grasp_force
-                or abs(inferred - current.external_force)
-                > INVERSE_TOLERANCE * self.settings.stiffness_tolerance):
+        step = INVERSE_TOLERANCE * self.settings.stiffness_tolerance
+        key = (forward.grasp_force, round(self._inferred / step))
+        current = self._inverse_builds.get(key)
+        if current is None:
             try:
-                current = build(self.model, self.rig, forward.grasp_force, inferred)
+                current = build(self.model, self.rig, forward.grasp_force, key[1] * step)
             except (UnobservableError, ConfigError):
                 # An inferred F1 the contacts cannot carry (it would unload one entirely):
                 # fall back on the loads the load cells give.
                 self._inferred = forward.external_force
                 return forward
-            self._inverse = current
+            if len(self._inverse_builds) >= INVERSE_CACHE:
+                self._inverse_builds.clear()
+            self._inverse_builds[key] = current
         return current
 
     # Model changes -----------------------------------------------------------------------------
@@ -481,7 +486,7 @@ class StiffnessEstimator:
         self._direction = direction.tolist()
         self._moment_per_newton = np.cross(point, direction).tolist()
         self.prediction = None
-        self._inverse = None
+        self._inverse_builds.clear()
         if self.build is not None:
             self._rebuild(self.build.grasp_force, self.build.external_force)
         elif self.grasp is not None and self.grasp[1] >= self.settings.min_grasp:
@@ -490,6 +495,7 @@ class StiffnessEstimator:
     def set_settings(self, settings: EstimatorSettings) -> None:
         """Adopt new settings (validated); the automatic capture follows auto_reference."""
         self.settings = settings.check()
+        self._inverse_builds.clear()  # its grid follows stiffness_tolerance
         if not settings.auto_reference:
             self._armed = False
         elif self.reference is None:

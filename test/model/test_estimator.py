@@ -291,3 +291,32 @@ def test_a_capture_on_request_is_the_grasps_reference_too(rig):
     assert est.capture_reference(t)[0]
     feed_grasp(est, t, 2.0, 30.0)  # steady for 2 s more: no automatic capture over it
     assert est.references == 1
+
+
+def test_the_inverse_keeps_its_builds_on_a_grid_of_f1(rig, monkeypatch):
+    # The IMU's noise moves the inferred F1 back and forth by hundredths of a newton many times
+    # a second: the inverse builds once per grid step (a tenth of stiffness_tolerance) and
+    # then reuses it, where it rebuilt K_G at every such move.
+    from softgrip_ros.model import estimator as module
+
+    built: list[float] = []
+    real = module.build
+
+    def counting(model, rig_, grasp_force, external_force=0.0):
+        built.append(external_force)
+        return real(model, rig_, grasp_force, external_force)
+    monkeypatch.setattr(module, 'build', counting)
+    est = grasped(rig, 30.0)
+    _, expected = library(rig, 30.0, 5.0)
+    turn = np.asarray(expected.displacement[3:])
+    inferred = []
+    for k in range(200):
+        wobble = 1.0 + (0.004 if k % 2 else -0.004)   # +-0.02 N of 5 N, sample to sample
+        inference = est.on_orientation(T0 + (1 + k) * MS, turned(REFERENCE, turn * wobble),
+                                       T0 + (1 + k) * MS)
+        inferred.append(inference.magnitude)
+    inverse_builds = [f for f in built if f != 0.0]
+    step = module.INVERSE_TOLERANCE * est.settings.stiffness_tolerance
+    assert 0 < len(inverse_builds) <= 6, inverse_builds
+    assert all(abs(f / step - round(f / step)) < 1e-9 for f in inverse_builds)  # on the grid
+    assert np.mean(inferred[-20:]) == pytest.approx(5.0, rel=2e-3)
