@@ -294,7 +294,7 @@ def test_a_capture_on_request_is_the_grasps_reference_too(rig):
 
 
 def test_the_inverse_keeps_its_builds_on_a_grid_of_f1(rig, monkeypatch):
-    # The IMU's noise moves the inferred F1 back and forth by hundredths of a newton many times
+    # The IMU's noise moves the inferred F1 back and forth by a tenth of a newton many times
     # a second: the inverse builds once per grid step (a tenth of stiffness_tolerance) and
     # then reuses it, where it rebuilt K_G at every such move.
     from softgrip_ros.model import estimator as module
@@ -311,7 +311,7 @@ def test_the_inverse_keeps_its_builds_on_a_grid_of_f1(rig, monkeypatch):
     turn = np.asarray(expected.displacement[3:])
     inferred = []
     for k in range(200):
-        wobble = 1.0 + (0.004 if k % 2 else -0.004)   # +-0.02 N of 5 N, sample to sample
+        wobble = 1.0 + (0.012 if k % 2 else -0.012)   # +-0.06 N of 5 N, sample to sample
         inference = est.on_orientation(T0 + (1 + k) * MS, turned(REFERENCE, turn * wobble),
                                        T0 + (1 + k) * MS)
         inferred.append(inference.magnitude)
