@@ -14,7 +14,7 @@ Pure Python (no rclpy); the force-controller node wires it to topics and the mot
 * the setpoint itself ramps at ``setpoint_rate`` (N/s); the output is clamped to
   [``min_output``, ``max_output``] and slewed at ``slew_rate`` (N/s).
 
-:class:`ForceLoop` wraps the law with the safety promises of ../GUIDE.md: the output is exactly
+:class:`ForceLoop` wraps the law with the safety promises of docs/SAFETY.md: the output is exactly
 zero unless the loop is enabled and every check of this step passes, and any failure latches a
 fault (with its reason) that only :meth:`ForceLoop.enable` clears. After an enable the ramped
 setpoint and the slewed output both start from zero, so the motor never jumps to an old

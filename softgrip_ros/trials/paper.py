@@ -28,7 +28,7 @@ from softgrip_ros.model.rig import RigDescription, parse_rig
 from softgrip_ros.trials.report import slope
 from softgrip_ros.trials.stiffness_fit import predicted_displacements
 
-#: Table 3 of the paper (../shared/paper/tables.md): F1 (N) -> pixel (x, y) of P1, P2, P3.
+#: Table 3 of the paper (Ma et al., Biomimetics 2023): F1 (N) -> pixel (x, y) of P1, P2, P3.
 TABLE3 = {
     0: ((479, 233), (484, 669), (922, 663)), 1: ((479, 233), (485, 669), (923, 662)),
     2: ((479, 234), (487, 669), (924, 661)), 3: ((479, 234), (488, 670), (926, 660)),

@@ -12,8 +12,7 @@ recorder writing a bag throughout. Before each row both force loops are enabled 
 - no node crashed or hung: every one is alive and still publishing its diagnostics.
 
 At the end the recorder stops on SIGINT and its bag is complete and readable, with every row's
-fault level in its /diagnostics. Each row names the promise of ../shared/GUIDE.md ("Promises
-that software which moves motors must keep") that it checks.
+fault level in its /diagnostics. Each row names the promise of docs/SAFETY.md that it checks.
 """
 
 from __future__ import annotations
@@ -207,7 +206,7 @@ class Row:
     """One fault: how to inject and clear it, and what must follow."""
 
     id: str
-    promise: str                        # the GUIDE.md promise it checks
+    promise: str                        # the docs/SAFETY.md promise it checks
     inject: Callable[[Rig], None]
     clear: Callable[[Rig], None]
     status: str                         # key of STATUS
@@ -281,7 +280,7 @@ ROWS = [
         settle=1.0),
     Row('saturated push load cell', P1, fault('load_cell_push_saturated', True),
         fault('load_cell_push_saturated', False), 'push_cell', (ERROR,), zeroed=('push',)),
-    Row('stuck IMU', 'GUIDE: diagnostics report stale data', fault('imu_stuck', True),
+    Row('stuck IMU', 'diagnostics report stale data', fault('imu_stuck', True),
         fault('imu_stuck', False), 'imu', (WARN,), settle=0.5),
     Row('I2C EIO burst on the IMU', P8, service('imu/i2c_eio_burst'), nothing, 'imu', (OK,),
         counter='device_errors'),
