@@ -59,14 +59,21 @@ def above():
 higher = threading.Thread(target=above)
 higher.start()
 ready.wait()
-answer = use_fifo_priority_for_process(priority)
-after = []
-later = threading.Thread(target=lambda: after.append(os.sched_getscheduler(0)))
-later.start()
-later.join()
-policies = {os.sched_getscheduler(int(t)) for t in os.listdir('/proc/self/task')}
-kept = os.sched_getparam(higher.native_id).sched_priority
-gate.set()
+try:
+    answer = use_fifo_priority_for_process(priority)
+    after = []
+    later = threading.Thread(target=lambda: after.append(os.sched_getscheduler(0)))
+    later.start()
+    later.join()
+    policies = set()
+    for t in os.listdir('/proc/self/task'):
+        try:
+            policies.add(os.sched_getscheduler(int(t)))
+        except ProcessLookupError:
+            pass  # `later`, joined but still listed a moment
+    kept = os.sched_getparam(higher.native_id).sched_priority
+finally:
+    gate.set()  # else an error above leaves the process waiting for its threads for ever
 before.join()
 higher.join()
 print(repr(answer), sorted(policies), after[0], kept)

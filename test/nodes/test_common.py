@@ -110,6 +110,7 @@ _common.TEARDOWN_BOUND_S = float(sys.argv[1])
 _common.run_node('slow', SlowToStop)
 print('handlers', signal.getsignal(signal.SIGINT) is signal.default_int_handler,
       signal.getsignal(signal.SIGTERM) == signal.SIG_DFL, flush=True)
+print('as', signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM), flush=True)
 time.sleep(float(sys.argv[1]) + 0.5)  # a watchdog left armed would end the process here
 """
 
