@@ -294,6 +294,10 @@ class ForceControllerNode(Node):
         wait_set.add_subscription(self._estop_tap.handle)
         wait_set.add_guard_condition(self._wake_guard)
         wait_set.wait(max(round(timeout_s * 1e9), 0))
+        return self._take_newest()
+
+    def _take_newest(self) -> bool:
+        """Take every force sample and e-stop waiting (keeping the newest); True on a sample."""
         newest = None
         while (taken := self._force_tap.handle.take_message(WrenchStamped, True)) is not None:
             newest = taken[0]
@@ -415,6 +419,11 @@ class ForceControllerNode(Node):
                 del self.latencies[:2500]
 
     def _step(self, woken_by_sample: bool) -> None:
+        # The inputs again, right before judging the data's age (not under the lock: an
+        # e-stop taken here takes it): a thread that held the interpreter lock since the wait
+        # (rclpy sends a service answer with it held, for up to 100 ms) must not leave this
+        # step judging a sample older than what has arrived meanwhile.
+        self._take_newest()
         # Decide and write under the lock: a disable or an e-stop that returns between the
         # two must not see the old command written after it.
         with self._lock:
