@@ -30,6 +30,8 @@ from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
 EXCLUDED = ('/parameter_events',)
 DISCOVERY_PERIOD = 0.5   # s
 POLL_PERIOD = 0.05       # s: 50 ms of 1 kHz in a queue 2000 deep
+#: s a stopping recorder waits for the history of latched topics it found only then.
+LATE_HISTORY_WAIT = 0.5
 #: Deep enough for a 1 kHz topic through a 2 s stall of this thread (a loaded machine, a
 #: segment closing): a recorder must not drop what it is slow to take.
 DEPTH = 2000
@@ -142,11 +144,23 @@ class TopicRecorder:
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
         with self._lock:
-            for subscription, index in self._subscriptions:
-                try:
-                    self._drain(subscription, index)
-                except Exception:  # noqa: BLE001 - a context already shut down: nothing waits
+            # A last look for topics: a run shorter than DISCOVERY_PERIOD (a trial refused at
+            # once) published its latched events before the thread ever saw the topic. A late
+            # subscription still gets a latched topic's history, once matched.
+            try:
+                found = self._discover()
+            except Exception:  # noqa: BLE001 - a context already shut down: nothing to find
+                found = False
+            until = time.monotonic() + (LATE_HISTORY_WAIT if found else 0.0)
+            while True:
+                for subscription, index in self._subscriptions:
+                    try:
+                        self._drain(subscription, index)
+                    except Exception:  # noqa: BLE001 - a context already shut down
+                        break
+                if time.monotonic() >= until:
                     break
+                time.sleep(POLL_PERIOD / 5)
         self.node.destroy_node()
 
     def counts(self) -> dict[str, int]:

@@ -131,3 +131,33 @@ def test_mistakes_are_one_line_errors(tmp_path):
     (tmp_path / 'bad/metadata.yaml').write_text('rosbag2_bagfile_information: {version: 9}\n')
     with pytest.raises(SoftgripError, match='cannot read the bag'):
         read_bag(tmp_path / 'bad')
+
+
+def test_a_recorder_stopped_at_once_still_records_a_latched_topic(tmp_path):
+    # A trial refused at once publishes its latched events and stops within one discovery
+    # period: the recorder's last look at stop() must find the topic and take its history.
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from softgrip_ros.nodes.recorder import DISCOVERY_PERIOD, TopicRecorder
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        writer = BagWriter(tmp_path / 'bag')
+        recorder = TopicRecorder(context, writer, node_name='late_recorder')
+        recorder.start()
+        node = rclpy.create_node('late_publisher', context=context)
+        latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        publisher = node.create_publisher(String, '/late/events', latched)
+        started = time.monotonic()
+        for k in range(3):
+            publisher.publish(String(data=f'event {k}'))
+        recorder.stop()
+        assert time.monotonic() - started < DISCOVERY_PERIOD + 1.0
+        writer.close()
+        node.destroy_node()
+        assert bag_counts(tmp_path / 'bag').get('/late/events') == ('std_msgs/msg/String', 3)
+    finally:
+        rclpy.try_shutdown(context=context)
