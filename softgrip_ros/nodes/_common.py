@@ -76,16 +76,8 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         _run_node(name, make_node, args)
     finally:
         # For a caller that goes on (a test calling main()): Python's handlers as they were.
-        # signal.signal() runs any Python handler still pending before it returns: a stop
-        # signal not yet handled then runs ours, which ignores both signals, in the middle of
-        # giving them back (seen on a busy machine). So give them back until they hold.
-        wanted = {number: handler if handler is not None else signal.SIG_DFL
-                  for number, handler in previous.items()}
-        for _ in range(3):
-            for number, handler in wanted.items():
-                signal.signal(number, handler)
-            if all(signal.getsignal(n) == h for n, h in wanted.items()):
-                break
+        for number, handler in previous.items():
+            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
         _tearing_down.clear()
         _stop_requested.clear()
 

@@ -87,6 +87,9 @@ def test_a_gated_message_is_built_only_when_it_will_be_sent():
 
 TEARDOWN_CHILD = """
 import signal, sys, time
+# What run_node must give back: the handlers as this process started with them (a parent that
+# ignores SIGINT passes that on to its children, and Python then keeps it ignored).
+found = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
 import rclpy.node
 from softgrip_ros.nodes import _common
 
@@ -108,9 +111,10 @@ class SlowToStop(rclpy.node.Node):
 
 _common.TEARDOWN_BOUND_S = float(sys.argv[1])
 _common.run_node('slow', SlowToStop)
-print('handlers', signal.getsignal(signal.SIGINT) is signal.default_int_handler,
-      signal.getsignal(signal.SIGTERM) == signal.SIG_DFL, flush=True)
-print('as', signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM), flush=True)
+print('handlers', signal.getsignal(signal.SIGINT) == found[0],
+      signal.getsignal(signal.SIGTERM) == found[1], flush=True)
+print('found', found, 'now', signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM),
+      flush=True)
 time.sleep(float(sys.argv[1]) + 0.5)  # a watchdog left armed would end the process here
 """
 
