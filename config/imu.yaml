@@ -12,6 +12,9 @@
     gyro_range: 250           # deg/s: 250 | 500 | 1000 | 2000
     accel_range: 2            # g: 2 | 4 | 8 | 16
     frame_id: imu_link
+    priority: 25              # SCHED_FIFO for the whole process where permitted, else normal
+                              # with a warning: below the fake rig's boards (30) and the force
+                              # path; a late IMU leaves the estimator without a fresh orientation
     linear_acceleration_stddev: 0.03   # m/s^2
     angular_velocity_stddev: 0.001     # rad/s
     orientation_stddev: 0.01           # rad

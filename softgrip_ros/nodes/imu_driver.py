@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 
 from softgrip_ros import conversions
 from softgrip_ros.control.orientation import FilterGains, OrientationFilter
+from softgrip_ros.control.realtime import PRIORITY_RANGE
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.imu import ImuConfig, ImuFrameDecoder, Mpu6050, StampedSample
@@ -73,6 +74,11 @@ class ImuDriverNode(Node):
     ``i2c_factory`` replaces how the I2C device is opened (tests inject a simulated bus with
     its own motion; the ``sim`` transport uses one by default).
     """
+
+    @property
+    def process_priority(self) -> int:
+        """SCHED_FIFO priority for this node's whole process under run_node."""
+        return self._p['priority']
 
     def __init__(self, *, i2c_factory: Callable[[], I2CDevice] | None = None,
                  **kwargs) -> None:
@@ -185,6 +191,10 @@ class ImuDriverNode(Node):
             'accel_range': d.integer('accel_range', 2, 'accelerometer full scale, g: 2, 4, 8 '
                                      'or 16', 2, 16, **fixed),
             'frame_id': d.string('frame_id', 'imu_link', 'frame of the IMU messages', **fixed),
+            'priority': d.integer('priority', 0, 'SCHED_FIFO priority of the process under '
+                                  'ros2 run, where permitted: the estimator needs its samples '
+                                  'fresh (0: normal scheduling)', 0, PRIORITY_RANGE[1],
+                                  **fixed),
             'linear_acceleration_stddev': d.number(
                 'linear_acceleration_stddev', 0.03, 'm/s^2, for the covariance', 0.0, 10.0),
             'angular_velocity_stddev': d.number(

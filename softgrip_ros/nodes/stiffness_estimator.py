@@ -382,6 +382,9 @@ class StiffnessEstimatorNode(Node):
 
     def _capture_service(self, request: Trigger.Request,
                          response: Trigger.Response) -> Trigger.Response:
+        # What the IMU sent since the last drain first: this thread may have been waiting
+        # for a core, and the reference must be the newest orientation there is.
+        self._drain_imu()
         with self._lock:
             response.success, response.message = self.core.capture_reference(self._now())
             if response.success:

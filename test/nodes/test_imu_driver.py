@@ -378,3 +378,40 @@ def test_main_reports_a_missing_params_file_in_one_line(tmp_path):
     assert 'Traceback' not in result.stderr
     ours = [line for line in result.stderr.splitlines() if line.startswith('imu_driver:')]
     assert len(ours) == 1 and "Couldn't parse params file" in ours[0], result.stderr
+
+
+def test_under_ros2_run_the_whole_process_takes_its_priority_where_permitted():
+    # The shipped configuration asks for SCHED_FIFO 25: beside a busy core and a browser a
+    # normal-priority driver delivered its samples seconds late, and trials then failed with
+    # "no recent IMU orientation". Every thread of the process: the middleware's too.
+    import os
+
+    from softgrip_ros.control.realtime import use_fifo_priority
+    from softgrip_ros.resources import config_file
+
+    probe: list[str] = []
+    thread = threading.Thread(target=lambda: probe.append(use_fifo_priority(25)))
+    thread.start()
+    thread.join()
+    child = subprocess.Popen(
+        [sys.executable, '-m', 'softgrip_ros.nodes.imu_driver', '--ros-args', '--params-file',
+         str(config_file('imu_sim.yaml')), '-p', "calibration_file:=''", '-p',
+         'calibrate_on_start:=false'],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        def policies() -> set[tuple[int, int]]:
+            found = set()
+            for tid in os.listdir(f'/proc/{child.pid}/task'):
+                try:
+                    found.add((os.sched_getscheduler(int(tid)),
+                               os.sched_getparam(int(tid)).sched_priority))
+                except ProcessLookupError:
+                    pass
+            return found
+        wanted = {(os.SCHED_OTHER, 0)} if probe[0] else {(os.SCHED_FIFO, 25)}
+        assert wait_for(lambda: len(os.listdir(f'/proc/{child.pid}/task')) > 3
+                        and policies() == wanted, 30), (policies(), probe)
+    finally:
+        child.terminate()
+        _, err = child.communicate(timeout=30)
+    assert child.returncode == 0, err
