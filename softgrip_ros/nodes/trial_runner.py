@@ -47,6 +47,7 @@ from std_srvs.srv import SetBool, Trigger
 import yaml
 
 from softgrip_ros import __version__
+from softgrip_ros.control.realtime import freeze_startup_objects
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.model.rig import load_rig, parse_rig, safe_load_yaml
 from softgrip_ros.nodes._common import LATCHED, release_executor
@@ -560,6 +561,9 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
                      fake_parameters=fake_parameters, fake_stiffness_scale=fake_stiffness_scale,
                      pose_topic=pose_topic)
         rig.publish_metadata(metadata)
+        # What the runner and the recorder are built of stays for the run: full collections
+        # walking it held this process (and the recorder's thread) for 70-170 ms at a time.
+        freeze_startup_objects()
         runner = TrialRunner(protocol, rig, rig_texts, progress=progress,
                              attempts=ATTEMPTS['fake' if fake else 'rig'])
         runner.run()
