@@ -383,7 +383,11 @@ class RosRig:
                 failures.append(f'{CONTROLLERS[key]}: setpoint zero not sent ({exc})')
         for key in CONTROLLERS:
             try:
-                answer = self._call(self._enable[key], SetBool.Request(data=False), 2.0)
+                # Sent again every half second while no answer has come (disabling is
+                # idempotent): on a loaded machine an answer was lost and Fast DDS's repair
+                # of it came after the 2 s this waited (a clean-clone run's dashboard trial).
+                answer = self._call(self._enable[key], SetBool.Request(data=False), 3.0,
+                                    resend_every=0.5, resends=4)
             except Exception as exc:  # noqa: BLE001
                 answer, reason = None, str(exc)
             else:
