@@ -10,14 +10,18 @@ import rclpy
 
 @pytest.fixture(autouse=True)
 def _no_full_collection_walks_the_test_session():
-    """Freeze what the session holds so far, as run_node does for a node's own process.
+    """Freeze what the session holds while a test runs, as run_node does for a node's process.
 
     A node test hosts force loops and readers in this process, beside everything pytest has
     built up (150,000 objects and more): a full garbage collection walked them for 100 to
-    300 ms with the interpreter lock held, stopping a loop past its stale timeout.
+    300 ms with the interpreter lock held, stopping a loop past its stale timeout. After the
+    test the objects are unfrozen and collected: garbage kept frozen to the end (old tests'
+    contexts and nodes among it) was all torn down at interpreter exit, and a run hung there.
     """
     gc.freeze()
     yield
+    gc.unfreeze()
+    gc.collect()
 
 
 @pytest.fixture
