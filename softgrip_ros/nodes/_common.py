@@ -189,16 +189,13 @@ def release_executor(executor: Any, node: Node) -> None:
 def spin_until(executor: Any, context: Any, stop: threading.Event | None = None) -> None:
     """Spin ``executor`` in bounded slices until ``context`` shuts down or ``stop`` is set."""
     try:
-        while context.ok() and not (stop is not None and stop.is_set()):
-            executor.spin_once(timeout_sec=SPIN_SLICE)
+        # A callback that fails because a stop signal shut the context down meanwhile ("context
+        # is invalid") ends the spin as the shutdown it is: unless_shut_down.
+        with unless_shut_down(context):
+            while context.ok() and not (stop is not None and stop.is_set()):
+                executor.spin_once(timeout_sec=SPIN_SLICE)
     except ExternalShutdownException:
         pass  # the context shut down during the wait: the end asked for
-    except RuntimeError:
-        # rclpy's signal handler shuts the context down from its own thread, and a callback
-        # running meanwhile fails to publish or take ("context is invalid"): that is the
-        # shutdown asked for, not an error. With the context still up, it is one.
-        if context.ok():
-            raise
 
 
 @contextmanager
