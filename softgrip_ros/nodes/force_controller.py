@@ -9,7 +9,7 @@ zero, and not armed, unless the loop is enabled and every check passes.
 
 Inputs: the load cell's ``force_topic`` (WrenchStamped, the ``axis`` component), ``~/setpoint``
 (std_msgs/Float64, N, reliable; also the ``setpoint`` parameter), ``estop_topic``
-(std_msgs/Bool, reliable and transient-local, so a latched e-stop reaches a late starter), and
+(std_msgs/Bool, reliable; volatile or latched, and a latched e-stop reaches a late starter), and
 the ``~/enable`` service (std_srvs/SetBool). Outputs for recording: ``~/state``
 (sensor_msgs/JointState: one named entry per value, setpoint, measured, error, command, p, d,
 i, feed_forward, in N) and ``~/fault`` (std_msgs/String, latched). Health on /diagnostics.
@@ -29,12 +29,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSPolicyKind, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool
@@ -105,6 +105,7 @@ class ForceControllerNode(Node):
         self.write_failures = 0
         self.acks = 0
         self.internal_errors = 0
+        self.setpoints_clamped = 0               # topic setpoints beyond the output limits
         self.last_command = protocol.MotorCommand(p['motor_id'], False, 0.0,
                                                   p['command_timeout_ms'])
         self.period_errors: list[float] = []     # |period - T| of timer steps, s
@@ -143,15 +144,21 @@ class ForceControllerNode(Node):
         self._force_tap = self.create_subscription(
             WrenchStamped, p['force_topic'], _taken_by_the_loop, qos_profile_sensor_data,
             raw=True, event_callbacks=taps)
+        # The e-stop in two durabilities, so that every reliable publisher reaches the loop: the
+        # loop's volatile tap matches volatile and latched publishers alike (`ros2 topic pub`
+        # as typed is volatile, and a latched subscription cannot match it); the latched one
+        # below brings a latched e-stop sent before this node started.
         self._estop_tap = self.create_subscription(Bool, p['estop_topic'], _taken_by_the_loop,
-                                                   LATCHED, event_callbacks=taps)
+                                                   RELIABLE, event_callbacks=taps)
         for tap in (self._force_tap, self._estop_tap):
             self._subscriptions.remove(tap)  # rclpy's list that executors take work from
         self._axis_index = AXES.index(p['axis'])
         self._wake_guard = _rclpy.GuardCondition(self.context.handle)
-        # The e-stop also through the executor: it keeps rclpy's QoS-event handlers (an
-        # e-stop publisher that cannot match must be reported), and is a second path.
-        self.create_subscription(Bool, p['estop_topic'], self._on_estop, LATCHED)
+        # The e-stop also through the executor, latched: a second path, and the one that
+        # reports a publisher no e-stop subscription can match (a best-effort one).
+        self.create_subscription(
+            Bool, p['estop_topic'], self._on_estop, LATCHED,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._estop_mismatch))
         self.create_subscription(Float64, '~/setpoint', self._on_setpoint, RELIABLE)
         group = MutuallyExclusiveCallbackGroup()
         self._enable_service = self.create_service(SetBool, '~/enable', self._on_enable,
@@ -205,8 +212,8 @@ class ForceControllerNode(Node):
                                        'its inputs (the whole process under ros2 run) where '
                                        'permitted (0: normal scheduling)', 0,
                                        PRIORITY_RANGE[1], **fixed),
-            'setpoint': d.number('setpoint', 0.0, 'force setpoint, N (also ~/setpoint)',
-                                 -1e4, 1e4),
+            'setpoint': d.number('setpoint', 0.0, 'force setpoint, N (also ~/setpoint), '
+                                 'within [min_output, max_output]', -1e4, 1e4),
             'kp': d.number('kp', 0.5, 'proportional gain, N per N of error', 0.0, 1e4),
             'kd': d.number('kd', 0.0, 'derivative gain on the measurement, N per N/s', 0.0,
                            1e4),
@@ -234,6 +241,8 @@ class ForceControllerNode(Node):
             raise ConfigError(f'{self.get_name()}: output limits [{p["min_output"]:g}, '
                               f'{p["max_output"]:g}] N exceed the motor\'s full scale '
                               f'{p["newtons_per_unit"]:g} N (newtons_per_unit)')
+        if reason := setpoint_out_of_reach(p):
+            raise ConfigError(f'{self.get_name()}: {reason}')
 
     def _pd_settings(self, values: dict) -> PdSettings:
         try:
@@ -266,6 +275,8 @@ class ForceControllerNode(Node):
                                        "motor's full scale (newtons_per_unit)")
         if not math.isfinite(proposed['setpoint']):
             return SetParametersResult(successful=False, reason='setpoint must be finite')
+        if reason := setpoint_out_of_reach(proposed):
+            return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     def _apply(self, params: list[Parameter]) -> None:
@@ -311,11 +322,24 @@ class ForceControllerNode(Node):
         return newest is not None
 
     def _on_setpoint(self, msg: Float64) -> None:
-        # Taken as it is: a non-finite setpoint trips the loop (and is reported) on the step
-        # it wakes now, not at the next tick.
-        self._setpoint = msg.data
+        # A non-finite setpoint is taken as it is: it trips the loop (and is reported) on the
+        # step it wakes now, not at the next tick. A finite one beyond the output limits is
+        # clamped to them, said, and written to the parameter too, so that `param get
+        # setpoint` names the setpoint in force whichever way it came.
+        wanted = msg.data
+        setpoint = (wanted if not math.isfinite(wanted)
+                    else min(max(wanted, self._p['min_output']), self._p['max_output']))
+        self._setpoint = setpoint
         self._command_fresh = True
         self._wake_loop()
+        if setpoint != wanted and math.isfinite(wanted):
+            self.setpoints_clamped += 1
+            self.get_logger().warning(
+                f'setpoint {wanted:g} N is beyond the output limits [{self._p["min_output"]:g}, '
+                f'{self._p["max_output"]:g}] N: clamped to {setpoint:g} N',
+                throttle_duration_sec=1.0)
+        if math.isfinite(setpoint) and setpoint != self._p['setpoint']:
+            self.set_parameters([Parameter('setpoint', value=float(setpoint))])
 
     def _on_estop(self, msg: Bool, wake: bool = True) -> None:
         with self._lock:
@@ -326,6 +350,15 @@ class ForceControllerNode(Node):
             self._wake_loop()
         if msg.data and changed:  # the loop's tap and the executor both bring it: say it once
             self.get_logger().error('e-stop: motor command zero until released and re-enabled')
+
+    def _estop_mismatch(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
+        # A volatile publisher fails only this latched subscription's durability; the loop's
+        # volatile tap takes its e-stops. Anything else reaches neither.
+        policy = QoSPolicyKind(info.last_policy_kind)
+        if policy is not QoSPolicyKind.DURABILITY:
+            self.get_logger().error(
+                f'an e-stop publisher on {self._p["estop_topic"]} cannot reach this controller '
+                f'({policy.name.lower()} incompatible): publish it reliable')
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
                    ) -> SetBool.Response:
@@ -500,6 +533,7 @@ class ForceControllerNode(Node):
             'period_error_p99_ms': round(jitter * 1e3, 3),
             'loop_priority': self.loop_priority or 'normal',
             'sample_age_s': 'never' if age is None else round(age, 3),
+            'setpoints_clamped': self.setpoints_clamped,
             'internal_errors': self.internal_errors, 'last_error': self.link.stats.last_error}
         # What the driver's acknowledgements held that was dropped (bad CRC, garbage, a
         # non-finite value): counted, never used.
@@ -534,6 +568,19 @@ class ForceControllerNode(Node):
 
 def _taken_by_the_loop(_message: object) -> None:
     """Never called: the loop thread takes these subscriptions' messages itself."""
+
+
+def setpoint_out_of_reach(values: dict) -> str:
+    """Return why ``values['setpoint']`` is outside the output limits, or '' when within.
+
+    The loop cannot hold a force its motor is not allowed to make: a setpoint parameter beyond
+    [min_output, max_output] is refused rather than left to saturate silently.
+    """
+    low, high, setpoint = values['min_output'], values['max_output'], values['setpoint']
+    if low <= setpoint <= high:
+        return ''
+    return (f'setpoint {setpoint:g} N is beyond the output limits [{low:g}, {high:g}] N '
+            '(min_output, max_output): the motor cannot make that force')
 
 
 def main(args: list[str] | None = None) -> None:

@@ -150,7 +150,9 @@ def test_commands_are_zero_and_unarmed_until_enabled_then_within_limits(controll
     c.sensor.value = 0.0
     assert wait_for(lambda: len(c.motor.commands) > 50)
     assert all(not m.armed and m.drive == 0.0 for m in c.motor.commands)
-    c.running_at(30.0)  # more than max_output allows
+    c.running_at(20.0)
+    c.setpoint.publish(Float64(data=30.0))  # more than max_output allows: clamped to it
+    assert wait_for(lambda: c.node.setpoints_clamped == 1)
     start = len(c.motor.commands)
     assert wait_for(lambda: len(c.motor.commands) > start + 300)
     drives = [m.drive for m in c.motor.commands[start:]]
@@ -317,6 +319,59 @@ def test_the_e_stop_zeroes_the_motor_and_blocks_enabling_until_released(controll
     assert c.enable().success
 
 
+def test_a_setpoint_beyond_the_output_limits_is_refused_or_clamped_and_said(controller):
+    c = controller()  # output limits -10..45 N
+    refused = c.node.set_parameters([Parameter('setpoint', value=80.0)])[0]
+    assert not refused.successful and 'beyond the output limits' in refused.reason
+    assert c.node.get_parameter('setpoint').value == 0.0
+    assert c.node.set_parameters([Parameter('setpoint', value=30.0)])[0].successful
+    lowered = c.node.set_parameters([Parameter('max_output', value=20.0)])[0]
+    assert not lowered.successful and 'beyond the output limits' in lowered.reason
+    assert c.node._p['max_output'] == 45.0   # the limits cannot leave the setpoint outside
+    # By topic it cannot be refused: clamped, counted, and the parameter says what is in force.
+    c.setpoint.publish(Float64(data=70.0))
+    assert wait_for(lambda: c.node.setpoints_clamped == 1)
+    assert c.node._setpoint == 45.0
+    assert wait_for(lambda: c.node.get_parameter('setpoint').value == 45.0)
+    assert wait_for(lambda: c.value('setpoints_clamped') == '1')
+    c.setpoint.publish(Float64(data=12.5))
+    assert wait_for(lambda: c.node.get_parameter('setpoint').value == 12.5)
+    assert c.node.setpoints_clamped == 1
+
+
+def test_an_e_stop_from_a_volatile_publisher_reaches_the_loop(controller):
+    # `ros2 topic pub --once /softgrip/estop std_msgs/msg/Bool "{data: true}"` as a user types
+    # it publishes reliable and volatile: a latched-only subscription could not match it.
+    c = controller()
+    c.sensor.value = 5.0
+    c.running_at(10.0)
+    volatile = c.probe.create_publisher(Bool, '/test/estop', QoSProfile(depth=1))
+    assert wait_for(lambda: volatile.get_subscription_count() >= 1)
+    mark = c.node.commands_written
+    volatile.publish(Bool(data=True))
+    assert_tripped(c, 'e-stop', mark)
+    volatile.publish(Bool(data=False))
+    assert wait_for(lambda: not c.node.loop.estop)
+    assert c.enable().success
+
+
+def test_a_latched_e_stop_sent_before_the_controller_started_reaches_it(ros, tmp_path):
+    sender = rclpy.create_node('estop_sender', context=ros)
+    try:
+        sender.create_publisher(Bool, '/test/estop', LATCHED).publish(Bool(data=True))
+        c = Controller(ros, tmp_path)
+        try:
+            assert wait_for(lambda: c.node.loop.estop)
+            c.sensor.value = 5.0
+            assert wait_for(lambda: c.node._sample is not None)
+            response = c.enable()
+            assert not response.success and 'e-stop' in response.message
+        finally:
+            c.close()
+    finally:
+        sender.destroy_node()
+
+
 def test_a_lost_motor_link_faults_reconnects_and_stays_disabled(controller):
     c = controller()
     c.sensor.value = 5.0
@@ -369,6 +424,7 @@ def test_gains_set_at_run_time_take_effect(controller):
     ({'rate': 5000.0}, 'out of range'),
     ({'axis': 'w'}, 'axis must be one of'),
     ({'stale_timeout': 0.0}, 'out of range'),
+    ({'setpoint': 50.0}, 'beyond the output limits'),
 ])
 def test_bad_parameters_are_one_line_errors(ros, params, message):
     with pytest.raises(ConfigError, match=message) as caught:
