@@ -6,8 +6,9 @@ VENV := .venv
 STAMP := $(VENV)/.softgrip-installed
 BIN := $(VENV)/bin
 
-.PHONY: all venv demo test lint pytest bench soak build clean
+.PHONY: all venv demo test lint pytest bench soak fuzz build clean
 MINUTES ?= 30
+STREAMS ?= 100000
 
 all: test
 
@@ -33,6 +34,10 @@ bench: $(STAMP)
 # Not part of `make test`: trials in a loop with random faults, then what grew (MINUTES=30).
 soak: $(STAMP)
 	$(BIN)/python bench/soak.py --minutes $(MINUTES)
+
+# Not part of `make test` (which runs 300): the clock mapper over STREAMS random device streams.
+fuzz: $(STAMP)
+	SOFTGRIP_CLOCK_STREAMS=$(STREAMS) $(BIN)/python -m pytest -q test/devices/test_clock_streams.py
 
 # A colcon build into build/, install/ and log/, as on a machine with ROS 2 installed.
 build: $(STAMP)

@@ -182,10 +182,16 @@ class LoadCellDecoder:
             raise ConfigError(f'channel must be 0..{LoadCellRaw.MAX_CHANNELS - 1}, got '
                               f'{channel!r}')
         self.channel = channel
-        self.clock = (DeviceClockMapper(latency_s) if device_timestamps
-                      else ArrivalClock(latency_s))
+        self.clock = (DeviceClockMapper(latency_s, period_s=1.0 / rate)
+                      if device_timestamps else ArrivalClock(latency_s))
         self.stats = protocol.DecoderStats()
         self._period_ns = round(1e9 / rate)
+        self._boot = protocol.BootWatch()
+
+    def reset(self) -> None:
+        """Start the device clock's estimate again (the link dropped)."""
+        if isinstance(self.clock, DeviceClockMapper):
+            self.clock.reset()
 
     def decode(self, frames: list[protocol.Frame], arrival_ns: int) -> list[tuple[int, int]]:
         """Return (stamp ns, count) for this channel in ``frames``."""
@@ -200,5 +206,7 @@ class LoadCellDecoder:
                 times.append(frame.device_time_us)
             else:
                 self.stats.note(message)
+                if self._boot.rebooted(message) and isinstance(self.clock, DeviceClockMapper):
+                    self.clock.reset()
         self.stats.samples += len(counts)
         return list(zip(stamp_burst(self.clock, arrival_ns, times, self._period_ns), counts))

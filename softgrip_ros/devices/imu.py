@@ -170,7 +170,7 @@ class Mpu6050:
 
     def __init__(self, config: ImuConfig, accept_who_am_i: Sequence[int] = (reg.WHO_AM_I_VALUE,),
                  sleep: Callable[[float], None] = time.sleep,
-                 clock_ns: Callable[[], int] = time.time_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.config = config
         self.accept_who_am_i = tuple(accept_who_am_i)
         self._sleep = sleep
@@ -185,8 +185,10 @@ class Mpu6050:
     def _restart_clock(self) -> None:
         # The chip's sample count is its clock; a restarted FIFO starts a new one. Buckets of
         # 0.1 s let the envelope follow the chip's oscillator (within about 1 %) quickly.
+        # The device times here are counted, not sent: none can be corrupt, and the fastest
+        # read of a bucket is its point (bucket_rank 1).
         self._mapper = DeviceClockMapper(bucket_s=0.1, window_s=5.0,
-                                         max_drift=CHIP_CLOCK_TOLERANCE)
+                                         max_drift=CHIP_CLOCK_TOLERANCE, bucket_rank=1)
         self._index = 0
         self._last_single_ns: int | None = None
 
@@ -329,10 +331,16 @@ class ImuFrameDecoder:
     def __init__(self, config: ImuConfig, latency_s: float = 0.0,
                  device_timestamps: bool = True) -> None:
         self.config = config
-        self.clock = (DeviceClockMapper(latency_s) if device_timestamps
-                      else ArrivalClock(latency_s))
+        self.clock = (DeviceClockMapper(latency_s, period_s=1.0 / config.rate)
+                      if device_timestamps else ArrivalClock(latency_s))
         self.stats = protocol.DecoderStats()
         self._period_ns = round(1e9 / config.rate)
+        self._boot = protocol.BootWatch()
+
+    def reset(self) -> None:
+        """Start the device clock's estimate again (the link dropped)."""
+        if isinstance(self.clock, DeviceClockMapper):
+            self.clock.reset()
 
     def decode(self, frames: Sequence[protocol.Frame], arrival_ns: int) -> list[StampedSample]:
         """Return the samples among ``frames`` (which arrived at ``arrival_ns``), stamped."""
@@ -345,6 +353,8 @@ class ImuFrameDecoder:
                 times.append(frame.device_time_us)
             else:
                 self.stats.note(message)
+                if self._boot.rebooted(message) and isinstance(self.clock, DeviceClockMapper):
+                    self.clock.reset()
         self.stats.samples += len(samples)
         return [StampedSample(stamp, sample) for stamp, sample
                 in zip(stamp_burst(self.clock, arrival_ns, times, self._period_ns), samples)]

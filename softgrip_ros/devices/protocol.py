@@ -43,6 +43,8 @@ SEQ_MODULO = 1 << 16
 #: A sequence number at most this far behind the last is a replay; further back, a restart.
 REPLAY_WINDOW = 256
 TIME_MODULO = 1 << 32
+#: A device time under this (its first second since boot) after one past it: the board rebooted.
+BOOT_WINDOW_US = 1_000_000
 
 
 def crc16(data: bytes) -> int:
@@ -300,6 +302,20 @@ class DecoderStats:
             self.heartbeats += 1
 
 
+class BootWatch:
+    """Tells from a board's heartbeats when it has booted again (state BOOT after another)."""
+
+    def __init__(self) -> None:
+        self._state: int | None = None
+
+    def rebooted(self, message: Message) -> bool:
+        """Return whether ``message`` is a BOOT heartbeat that follows none (or another state)."""
+        if not isinstance(message, Heartbeat):
+            return False
+        before, self._state = self._state, message.state
+        return message.state == Heartbeat.STATE_BOOT and before != Heartbeat.STATE_BOOT
+
+
 class StreamParser(Protocol):
     """What every parser offers: feed bytes, get frames; counters; a reset on reconnection."""
 
@@ -318,12 +334,21 @@ class _SequenceTracker:
     def __init__(self, stats: ParserStats) -> None:
         self._stats = stats
         self.last: int | None = None
+        self._last_time: int | None = None
 
-    def accept(self, seq: int) -> bool:
+    def accept(self, seq: int, device_time_us: int, booted: bool = False) -> bool:
         if self.last is None:
-            self.last = seq
+            self.last, self._last_time = seq, device_time_us
             return True
         step = (seq - self.last) % SEQ_MODULO
+        behind = step == 0 or step >= SEQ_MODULO // 2
+        if behind and (booted or device_time_us < BOOT_WINDOW_US <= self._last_time):
+            # A number behind, from a board that says it has just booted (its BOOT heartbeat,
+            # or its clock back in its first second): a reboot before its count passed the
+            # replay window, not a replay. Followed from here.
+            self._stats.restarts += 1
+            self.last, self._last_time = seq, device_time_us
+            return True
         if step == 0 or step >= SEQ_MODULO - REPLAY_WINDOW:
             # The same frame again, or one from just behind: a replay, never a new value.
             self._stats.duplicates += 1
@@ -332,13 +357,13 @@ class _SequenceTracker:
             # Far behind: the sender restarted (a rebooted board, a restarted driver) without
             # the link dropping. Start the count again from here rather than drop its frames.
             self._stats.restarts += 1
-            self.last = seq
+            self.last, self._last_time = seq, device_time_us
             return True
         if step > 1:
             # Frames were lost on the way; this one is intact and is kept.
             self._stats.sequence_gaps += 1
             self._stats.lost_frames += step - 1
-        self.last = seq
+        self.last, self._last_time = seq, device_time_us
         return True
 
 
@@ -401,7 +426,9 @@ class BinaryParser:
             if message is None:
                 stats.bad_value += 1
                 continue
-            if not self._sequence.accept(seq):
+            booted = (isinstance(message, Heartbeat)
+                      and message.state == Heartbeat.STATE_BOOT)
+            if not self._sequence.accept(seq, device_time, booted):
                 continue
             stats.frames += 1
             frames.append(Frame(message, seq, device_time))

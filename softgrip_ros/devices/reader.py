@@ -21,7 +21,9 @@ READ_CHUNK = 512
 class StreamReader:
     """Runs ``link.read`` -> ``parser.feed`` -> ``on_frames(frames, arrival_ns)`` in a thread.
 
-    ``clock_ns`` gives the arrival time of each chunk (the host clock the stamps are in).
+    ``clock_ns`` gives the arrival time of each chunk: the monotonic clock, which stamps are
+    mapped in (devices/clock.py). ``on_disconnect`` is called in this thread with the parser's
+    reset when the link drops, for whatever else must start again (a decoder's clock).
     ``pause`` (s): wait this long after each read that brought bytes, so that a stream whose
     timing does not matter (acknowledgements that are only counted) is read in batches.
     Exceptions from ``on_frames`` are the caller's bugs: they stop the thread and are kept in
@@ -30,13 +32,15 @@ class StreamReader:
 
     def __init__(self, link: DeviceLink, parser: StreamParser,
                  on_frames: Callable[[list[Frame], int], None],
-                 clock_ns: Callable[[], int] = time.time_ns,
-                 name: str = 'softgrip-reader', pause: float = 0.0) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 name: str = 'softgrip-reader', pause: float = 0.0,
+                 on_disconnect: Callable[[], None] | None = None) -> None:
         self.link = link
         self._pause = pause
         self.parser = parser
         self._on_frames = on_frames
         self._clock_ns = clock_ns
+        self._on_disconnect = on_disconnect
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._state = link.state
@@ -67,6 +71,8 @@ class StreamReader:
                     self._state = self.link.state
                     if self._state is LinkState.DISCONNECTED:
                         self.parser.reset()
+                        if self._on_disconnect is not None:
+                            self._on_disconnect()
                 if data:
                     frames = self.parser.feed(data)
                     if frames:

@@ -36,6 +36,7 @@ from softgrip_ros import conversions
 from softgrip_ros.control.orientation import FilterGains, OrientationFilter
 from softgrip_ros.control.realtime import PRIORITY_RANGE
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.clock import epoch_offset_ns
 from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.imu import ImuConfig, ImuFrameDecoder, Mpu6050, StampedSample
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
@@ -279,7 +280,8 @@ class ImuDriverNode(Node):
                               backoff=backoff, on_state=self._link_state)
             parser = protocol.make_parser(p['protocol'], ascii_kind='imu',
                                           ascii_timestamp=p['ascii_timestamp'])
-            self._reader = StreamReader(link, parser, self._on_frames, name='imu-serial')
+            self._reader = StreamReader(link, parser, self._on_frames, name='imu-serial',
+                                        on_disconnect=self._decoder.reset)
             return link
         if i2c_factory is None:
             if p['transport'] == 'sim':
@@ -401,6 +403,8 @@ class ImuDriverNode(Node):
         # after the first as it was sampled after it, unless that is more than PACE_LIMIT
         # after the read (a driver catching up publishes at once).
         first_ns, read_at = samples[0][0], time.monotonic()
+        # Stamps are monotonic (ordered, and deaf to wall-clock steps) until published.
+        epoch_ns = epoch_offset_ns()
         for stamp_ns, sample in samples:
             due = read_at + (stamp_ns - first_ns) * 1e-9
             wait = due - time.monotonic()
@@ -419,12 +423,13 @@ class ImuDriverNode(Node):
             last = self._last_stamp_ns
             self.filter.update(gyro, accel, 0.0 if last is None else (stamp_ns - last) * 1e-9)
             self._last_stamp_ns = self._last_published_ns = stamp_ns
-            self._raw_pub.publish(raw(stamp_ns, accel, gyro))
-            self._data_pub.publish(data(stamp_ns, accel, gyro, self.filter.orientation()))
+            self._raw_pub.publish(raw(stamp_ns + epoch_ns, accel, gyro))
+            self._data_pub.publish(data(stamp_ns + epoch_ns, accel, gyro,
+                                        self.filter.orientation()))
             if stamp_ns >= self._next_temperature_ns:
                 self._next_temperature_ns = stamp_ns + self._temperature_period_ns
                 self._temperature_pub.publish(conversions.temperature(
-                    stamp_ns, sample.temperature, self._p['frame_id']))
+                    stamp_ns + epoch_ns, sample.temperature, self._p['frame_id']))
             self.published += 1
         self._last_sample_monotonic = time.monotonic()
 

@@ -30,6 +30,7 @@ from std_srvs.srv import Trigger
 from softgrip_ros import conversions
 from softgrip_ros.control.realtime import PRIORITY_RANGE
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.clock import epoch_offset_ns
 from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.hx711 import (
     FilterSettings,
@@ -117,7 +118,8 @@ class LoadCellNode(Node):
                                       ascii_channels=p['channels'],
                                       ascii_timestamp=p['ascii_timestamp'])
         self._reader = StreamReader(self.link, parser, self._on_frames,
-                                    name=f'{self.get_name()}-serial')
+                                    name=f'{self.get_name()}-serial',
+                                    on_disconnect=self.decoder.reset)
         # Their own callback group, so that a multi-threaded executor (a user's own, in a
         # process of several nodes) can run diagnostics while a tare or span waits.
         group = MutuallyExclusiveCallbackGroup()
@@ -317,6 +319,8 @@ class LoadCellNode(Node):
     def _handle(self, frames: list[protocol.Frame], arrival_ns: int) -> None:
         p = self._p
         axis = AXES.index(p['axis'])
+        # Stamps are monotonic (ordered, and deaf to wall-clock steps) until published.
+        epoch_ns = epoch_offset_ns()
         for stamp_ns, count in self.decoder.decode(frames, arrival_ns):
             if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
                 self.out_of_order += 1
@@ -326,7 +330,8 @@ class LoadCellNode(Node):
                 self._handover.offer(count)
             calibration = self.calibration
             is_saturated = saturated(count)
-            raw = Vector3Stamped(header=conversions.header(stamp_ns, p['frame_id']))
+            raw = Vector3Stamped(header=conversions.header(stamp_ns + epoch_ns,
+                                                           p['frame_id']))
             raw.vector.x, raw.vector.y = float(count), float(count - calibration.offset)
             raw.vector.z = 1.0 if is_saturated else 0.0
             self._raw_pub.publish(raw)
@@ -350,8 +355,8 @@ class LoadCellNode(Node):
                 continue
             force = [0.0, 0.0, 0.0]
             force[axis] = self.converter(count)
-            self._force_pub.publish(conversions.wrench_stamped(force, (0.0, 0.0, 0.0),
-                                                               stamp_ns, p['frame_id']))
+            self._force_pub.publish(conversions.wrench_stamped(
+                force, (0.0, 0.0, 0.0), stamp_ns + epoch_ns, p['frame_id']))
             self.published += 1
 
     # Diagnostics -------------------------------------------------------------------------------

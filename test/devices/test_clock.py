@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softgrip_ros.devices.clock import TIME_MODULO, ArrivalClock, DeviceClockMapper, envelope_slope
+from softgrip_ros.devices.clock import (
+    TIME_MODULO,
+    ArrivalClock,
+    DeviceClockMapper,
+    envelope_slope,
+    stamp_burst,
+)
 from softgrip_ros.errors import ConfigError
 
 
@@ -125,3 +131,74 @@ def test_the_envelope_slope_is_the_line_under_the_points_not_through_them():
     assert envelope_slope(points) == pytest.approx(1e-4, rel=1e-9)
     assert envelope_slope([(0.0, 0.0)]) == 0.0
     assert envelope_slope([(0.0, 0.0), (1.0, 0.002)]) == pytest.approx(0.002)
+
+
+def test_a_step_back_inside_a_burst_is_never_taken_for_a_wrap():
+    arrival = 10**12
+    stamps = stamp_burst(DeviceClockMapper(), arrival, [1_000_000, 999_900], 12_500_000)
+    assert all(arrival - 10**9 < s <= arrival for s in stamps), stamps  # was 4294.97 s early
+
+
+def test_a_board_that_reboots_inside_one_read_is_not_stamped_an_hour_back():
+    mapper = DeviceClockMapper(period_s=0.0125)
+    arrival = 10**12
+    for k in range(400):  # 5 s at 80 Hz
+        mapper.stamp(arrival - 5 * 10**9 + k * 12_500_000, k * 12_500)
+    stamps = stamp_burst(mapper, arrival, [5_000_000, 100], 12_500_000)
+    assert all(arrival - 10**9 < s <= arrival for s in stamps), stamps  # was -4290 s
+
+
+def stream(mapper, bad: dict[int, int], n=2400, period_us=12_500, jitter_s=0.001, seed=0):
+    """Feed n samples at 80 Hz with device times replaced at ``bad``; return errors in ms."""
+    rng = np.random.default_rng(seed)
+    host = 10**12
+    errors = []
+    for k in range(n):
+        taken = host + k * period_us * 1000
+        arrival = taken + int(rng.uniform(0.0, jitter_s) * 1e9)
+        device = bad.get(k, 5_000_000 + k * period_us)
+        errors.append((mapper.stamp(arrival, device) - taken) / 1e6)
+    return np.array(errors)
+
+
+@pytest.mark.parametrize('jump_s', [0.5, 0.99, -0.2, -0.5, -0.99])
+def test_one_bad_timestamp_moves_no_other_stamp(jump_s):
+    # One sample 0.5 s ahead used to make every stamp 0.5 s early for the 20 s window (and the
+    # node drop the next half second as out of order); a step back of 0.2-0.99 s the same.
+    at = 800
+    bad = {at: 5_000_000 + at * 12_500 + round(jump_s * 1e6)}
+    errors = stream(DeviceClockMapper(period_s=0.0125), bad)
+    others = np.delete(errors, at)
+    assert np.abs(others[400:]).max() <= 12.5, np.abs(others[400:]).max()
+    # The bad one is stamped by its place in the stream, or (a time exactly that of a sample
+    # just sent: a replay, as far as times tell) as that sample was, for the drivers to drop.
+    stamps = errors + np.arange(len(errors)) * 12.5
+    assert abs(errors[at]) <= 12.5 or stamps[at] <= stamps[at - 1], errors[at]
+
+
+def test_a_flipped_digit_on_an_ascii_line_moves_no_other_stamp():
+    at = 1000
+    true_us = 5_000_000 + at * 12_500
+    digits = list(str(true_us))
+    digits[1] = str((int(digits[1]) + 3) % 10)   # 17_500_000 -> 14_500_000 or so
+    errors = stream(DeviceClockMapper(period_s=0.0125), {at: int(''.join(digits))})
+    assert np.abs(errors[400:]).max() <= 12.5
+
+
+def test_a_reset_restarts_the_estimate_and_is_counted():
+    mapper = DeviceClockMapper(period_s=0.0125)
+    stream(mapper, {}, n=400)
+    mapper.reset()
+    assert mapper.resets == 1 and mapper.last_raw is None
+    assert mapper.stamp(10**12, 123) == 10**12  # the first sample after it: its arrival
+
+
+def test_a_run_of_times_that_agree_is_believed_after_a_few_samples():
+    # The board's clock really moved back 0.5 s and stays there (a restart that did not go
+    # back near zero): after SUSPECT_RUN samples the estimate starts again from them.
+    from softgrip_ros.devices.clock import SUSPECT_RUN
+    bad = {k: 5_000_000 + k * 12_500 - 500_000 for k in range(1200, 2400)}
+    mapper = DeviceClockMapper(period_s=0.0125)
+    errors = stream(mapper, bad)
+    assert mapper.resets == 1
+    assert np.abs(errors[1200 + SUSPECT_RUN + 400:]).max() <= 12.5

@@ -87,3 +87,19 @@ def test_the_decoder_takes_its_channel_stamped_by_device_time():
     assert [count for _, count in out] == [20, 21, 22]
     assert [b[0] - a[0] for a, b in zip(out, out[1:])] == [12_500_000] * 2
     assert decoder.stats.missing_channel == 1
+
+
+def test_the_decoder_restarts_its_clock_on_a_boot_heartbeat_and_on_a_reconnection():
+    decoder = LoadCellDecoder()
+    frames = [protocol.Frame(protocol.LoadCellRaw((10,)), k, 2_000_000 + 12_500 * k)
+              for k in range(40)]
+    decoder.decode(frames, arrival_ns=10**12)
+    assert decoder.clock.resets == 0
+    running = protocol.Frame(protocol.Heartbeat(protocol.Heartbeat.STATE_RUNNING, 1, 0), 40, 0)
+    booted = protocol.Frame(protocol.Heartbeat(protocol.Heartbeat.STATE_BOOT, 1, 0), 0, 500)
+    decoder.decode([running], arrival_ns=10**12 + 10**6)
+    assert decoder.clock.resets == 0
+    decoder.decode([booted, booted], arrival_ns=10**12 + 2 * 10**6)
+    assert decoder.clock.resets == 1          # once for the boot, not per heartbeat
+    decoder.reset()                            # what the reader does when the link drops
+    assert decoder.clock.resets == 2 and decoder.clock.last_raw is None

@@ -255,3 +255,11 @@ def test_ascii_lines_without_timestamps_are_stamped_on_arrival_and_back_dated():
     out = decoder.decode(parser.feed(b'0,0,1,0,0,0,0\n0,0,2,0,0,0,0\n0,0,3,0,0,0,0\n'),
                          arrival_ns=60_000_000)
     assert [s.stamp_ns for s in out] == [56_000_000, 57_000_000, 58_000_000]
+
+
+def test_the_frame_decoder_restarts_its_clock_on_a_boot_heartbeat_and_on_a_reconnection():
+    decoder = ImuFrameDecoder(ImuConfig())
+    booted = protocol.Frame(protocol.Heartbeat(protocol.Heartbeat.STATE_BOOT, 1, 0), 0, 500)
+    decoder.decode([booted], arrival_ns=10**12)
+    decoder.reset()
+    assert decoder.clock.resets == 2

@@ -38,7 +38,9 @@ def test_closing_the_pty_master_mid_stream_disconnects_and_a_new_pty_reconnects(
     link = DeviceLink(lambda: SerialPort(str(port), 115200, timeout=0.05),
                       initialise=inits.append, backoff=Backoff(0.02, 2.0, 0.2),
                       on_state=states.append)
-    reader = StreamReader(link, BinaryParser(), on_frames)
+    dropped = []
+    reader = StreamReader(link, BinaryParser(), on_frames,
+                          on_disconnect=lambda: dropped.append(link.state))
     reader.start()
     try:
         assert wait_for(lambda: link.state is LinkState.CONNECTED)
@@ -49,6 +51,7 @@ def test_closing_the_pty_master_mid_stream_disconnects_and_a_new_pty_reconnects(
         os.close(master)
         assert wait_for(lambda: link.state is LinkState.DISCONNECTED)
         assert link.stats.disconnects == 1 and link.stats.last_errno == errno.EIO
+        assert wait_for(lambda: dropped == [LinkState.DISCONNECTED])  # the decoder's clock too
         time.sleep(0.3)  # the old path is dead: attempts fail and back off meanwhile
         assert link.state is LinkState.DISCONNECTED
 

@@ -290,3 +290,35 @@ def test_ascii_bit_flips_and_truncation_never_make_a_value_up(rows, data):
     for frame in p.AsciiParser('load_cell', 2, True).feed(stream):
         # Every value came from one whole, well-formed line of the input.
         assert (frame.device_time_us, *frame.message.counts) in whole_lines
+
+
+def test_a_board_that_reboots_before_its_count_passes_the_replay_window_is_followed():
+    # The case: 240 frames at 80 Hz (3 s), a reboot, and the new count starts at 0 with
+    # the board's clock back in its first second. Those are not replays: every one is kept.
+    raw = p.LoadCellRaw((5,))
+    before = b''.join(p.encode(raw, s, 12_500 * s) for s in range(240))
+    after = b''.join(p.encode(raw, s, 2_000 + 12_500 * s) for s in range(300))
+    parser = p.BinaryParser()
+    assert len(parser.feed(before)) == 240
+    assert len(parser.feed(after)) == 300
+    assert parser.stats.duplicates == 0 and parser.stats.restarts == 1
+
+
+def test_a_boot_heartbeat_tells_a_reboot_inside_the_boards_first_second():
+    # Rebooted 0.5 s after boot: its clock was never past the first second, so only its BOOT
+    # heartbeat says so. A replay (the same numbers, no BOOT) is still dropped.
+    raw = p.LoadCellRaw((5,))
+    parser = p.BinaryParser()
+    assert len(parser.feed(b''.join(p.encode(raw, s, 12_500 * s) for s in range(40)))) == 40
+    assert parser.feed(p.encode(raw, 30, 375_000)) == []           # a replay
+    boot = p.encode(p.Heartbeat(p.Heartbeat.STATE_BOOT, 1, 0), 0, 1_000)
+    again = b''.join(p.encode(raw, s, 1_000 + 12_500 * s) for s in range(1, 41))
+    frames = parser.feed(boot + again)
+    assert len(frames) == 41 and parser.stats.restarts == 1 and parser.stats.duplicates == 1
+
+
+def test_the_boot_watch_says_a_reboot_once_per_boot():
+    watch = p.BootWatch()
+    boot, running = p.Heartbeat(0, 1, 0), p.Heartbeat(1, 1, 0)
+    said = [watch.rebooted(m) for m in (boot, boot, running, running, boot, p.LoadCellRaw((1,)))]
+    assert said == [True, False, False, False, True, False]

@@ -302,3 +302,28 @@ def test_ascii_lines_without_timestamps_keep_every_sample(tmp_path, cells):
         stop.set()
         thread.join(timeout=5)
         rig.close()
+
+
+@pytest.mark.parametrize('step_s', [-10.0, 10.0])
+def test_a_wall_clock_step_moves_the_published_epoch_and_drops_nothing(fake, cells, monkeypatch,
+                                                                      step_s):
+    # An NTP step (or a user setting the date) as Python sees it: time.time_ns jumps. Stamps
+    # are mapped on the monotonic clock, so the step reaches only the published epoch: every
+    # sample still comes out, in order, stamped by the new wall clock at once.
+    rig, _ = fake
+    cell = cells('grasp_load_cell', port_params(rig, 'load_cell_grasp'))
+    assert wait_for(lambda: len(cell.forces) > 40)
+    stats = cell.node.decoder.stats
+    real_ns = time.time_ns
+    monkeypatch.setattr(time, 'time_ns', lambda: real_ns() + round(step_s * 1e9))
+    stepped_at = real_ns()
+    decoded, published = stats.samples, cell.node.published
+    assert wait_for(lambda: stats.samples > decoded + 160)   # two seconds of samples
+    assert wait_for(lambda: cell.node.published - published >= stats.samples - decoded - 1)
+    assert cell.node.out_of_order == 0
+    newest = cell.forces[-1].header.stamp
+    newest_ns = newest.sec * 10**9 + newest.nanosec
+    assert abs(newest_ns - time.time_ns()) < 0.5e9   # on the stepped clock, within jitter
+    after = [m for m in cell.forces
+             if abs(m.header.stamp.sec + step_s - stepped_at * 1e-9) < 60.0]
+    assert len(after) > 100
