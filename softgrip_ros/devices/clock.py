@@ -60,6 +60,8 @@ RECENT_TIMES = 16
 PERIOD_STEPS = 15
 #: An envelope point is the bucket's this-fastest sample, not its fastest.
 BUCKET_RANK = 4
+#: How many samples back a burst's run may link (a long burst: a host's stall at 1 kHz).
+RUN_LOOKBACK = 64
 
 
 def epoch_offset_ns() -> int:
@@ -453,9 +455,9 @@ def off_the_rising_run(last_raw: int | None, device_times_us: list[int],
 
     Times are taken as steps after ``last_raw`` (the mapper's last believed sample; the run
     starts there). Samples at or behind it are left to the mapper, and with fewer than three
-    after it no majority can say which one is out of line. Of two samples with the same time,
-    the run keeps the one whose place in the burst fits it (at ``period_us`` a sample), or
-    the first.
+    after it no majority can say which one is out of line. Of runs equally long, the one whose
+    steps best match the samples' places in the burst (a period a place, ``period_us``) wins:
+    a corrupt time can fall between two genuine ones and make a run as long as theirs.
     """
     if last_raw is None:
         return set()
@@ -463,27 +465,28 @@ def off_the_rising_run(last_raw: int | None, device_times_us: list[int],
     after = [(i, step) for i, step in after if step > 0]
     if len(after) < 3:
         return set()
-    tails: list[int] = []        # the smallest last step of a rising run of each length
-    tail_index: list[int] = []
-    previous: dict[int, int | None] = {}
-    for i, step in after:
-        k = bisect.bisect_left(tails, step)
-        if k < len(tails) and tails[k] == step:
-            if period_us is None or (abs(step - (i + 1) * period_us)
-                                     >= abs(step - (tail_index[k] + 1) * period_us)):
-                continue  # a time already in the run, brought by a sample that fits it better
-            tail_index[k] = i
-            previous[i] = tail_index[k - 1] if k else None
-            continue
-        if k == len(tails):
-            tails.append(step)
-            tail_index.append(i)
-        else:
-            tails[k], tail_index[k] = step, i
-        previous[i] = tail_index[k - 1] if k else None
+    period = period_us or 0.0
+
+    def misfit(gap_us: int, places: int) -> float:
+        return abs(gap_us - places * period) / period if period else 0.0
+
+    # best[k]: (length, -misfit) of the best run ending at after[k], and where it came from.
+    best: list[tuple[int, float]] = []
+    came_from: list[int | None] = []
+    for k, (i, step) in enumerate(after):
+        score, origin = (1, -misfit(step, i + 1)), None
+        for m in range(max(0, k - RUN_LOOKBACK), k):
+            j, earlier = after[m]
+            if earlier < step:
+                length, cost = best[m]
+                candidate = (length + 1, cost - misfit(step - earlier, i - j))
+                if candidate > score:
+                    score, origin = candidate, m
+        best.append(score)
+        came_from.append(origin)
+    k: int | None = max(range(len(after)), key=best.__getitem__)
     run = set()
-    j: int | None = tail_index[-1]
-    while j is not None:
-        run.add(j)
-        j = previous[j]
+    while k is not None:
+        run.add(after[k][0])
+        k = came_from[k]
     return {i for i, _ in after if i not in run}
