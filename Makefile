@@ -9,6 +9,7 @@ BIN := $(VENV)/bin
 .PHONY: all venv demo test lint pytest bench soak fuzz build clean
 MINUTES ?= 30
 STREAMS ?= 100000
+EXAMPLES ?= 2000
 
 all: test
 
@@ -35,9 +36,11 @@ bench: $(STAMP)
 soak: $(STAMP)
 	$(BIN)/python bench/soak.py --minutes $(MINUTES)
 
-# Not part of `make test` (which runs 300): the clock mapper over STREAMS random device streams.
+# Not part of `make test`, which runs fewer: the clock mapper over STREAMS random device
+# streams, and EXAMPLES broken files, bags and argument lists per command-line property test.
 fuzz: $(STAMP)
 	SOFTGRIP_CLOCK_STREAMS=$(STREAMS) $(BIN)/python -m pytest -q test/devices/test_clock_streams.py
+	SOFTGRIP_FUZZ_EXAMPLES=$(EXAMPLES) $(BIN)/python -m pytest -q test/test_cli_inputs.py
 
 # A colcon build into build/, install/ and log/, as on a machine with ROS 2 installed.
 build: $(STAMP)

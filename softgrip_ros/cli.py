@@ -11,7 +11,9 @@ import argparse
 from collections.abc import Callable, Sequence
 import json
 import math
+import os
 from pathlib import Path
+import re
 import sys
 import time
 from typing import Any, NoReturn
@@ -19,16 +21,29 @@ from typing import Any, NoReturn
 import numpy as np
 
 from softgrip_ros import __version__
-from softgrip_ros.errors import SoftgripError
+from softgrip_ros.errors import ConfigError, SoftgripError, one_line, reading
 from softgrip_ros.model import contact
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.resources import config_file
 
 PROG = 'softgrip'
+#: A negative number as an argument, e-notation included: -1, -.5, -1e3, -2.5E-4.
+NEGATIVE_NUMBER = re.compile(r'^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$')
+#: Exit statuses: the command failed (a trial, a result it cannot stand behind); bad input
+#: (arguments, files, bags); a bug (said in one line; SOFTGRIP_TRACEBACK=1 shows where).
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_BUG = 1, 2, 70
 
 
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line, without the usage block."""
+    """An ArgumentParser whose errors are one line, and which takes -1e3 for a number.
+
+    argparse's own test for a negative number knows no exponent, so `--force -1e3 0 0` was
+    read as an unknown option.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
@@ -94,7 +109,7 @@ def _rig_path(args: argparse.Namespace) -> str:
     if args.config is None:
         return str(config_file('rig.yaml'))
     if not args.config.strip():
-        raise SoftgripError('--config needs a file path, got an empty one')
+        raise ConfigError('--config needs a file path, got an empty one')
     return args.config
 
 
@@ -111,7 +126,7 @@ def cmd_contact(args: argparse.Namespace) -> int:
     """Print K_c = S diag(k) S^T for a concentric layout and whole-patch stiffnesses."""
     for name in ('kx', 'ky', 'kz'):
         if getattr(args, name) < 0.0:
-            raise SoftgripError(f'--{name} must be >= 0, got {getattr(args, name)}')
+            raise ConfigError(f'--{name} must be >= 0, got {getattr(args, name)}')
     patch = contact.PatchStiffness(args.kx, args.ky, args.kz)
     k = contact.patch_contact_stiffness(args.m, args.n, args.area, patch)
     labels = ('dx', 'dy', 'dz', 'thx', 'thy', 'thz')
@@ -223,16 +238,16 @@ def cmd_trial_run(args: argparse.Namespace) -> int:
     from softgrip_ros.trials.report import summary_table, write_report
 
     if args.out is not None and not args.out.strip():
-        raise SoftgripError('--out needs a folder, got an empty one')
+        raise ConfigError('--out needs a folder, got an empty one')
     pose_topic = getattr(args, 'pose_topic', '/fake_rig/truth/pose')
     if not pose_topic.startswith('/') or pose_topic.strip() != pose_topic:
-        raise SoftgripError(f'--pose-topic must be an absolute topic name, got {pose_topic!r}')
+        raise ConfigError(f'--pose-topic must be an absolute topic name, got {pose_topic!r}')
     bar = ProgressBar()
     started = time.monotonic()
     try:
         scale = getattr(args, 'fake_stiffness_scale', 1.0)
         if scale != 1.0 and not args.fake:
-            raise SoftgripError('--fake-stiffness-scale needs --fake: it sets the simulation')
+            raise ConfigError('--fake-stiffness-scale needs --fake: it sets the simulation')
         out = run_trial(args.protocol, fake=args.fake, rig_file=args.config,
                         out=Path(args.out) if args.out else None,
                         assume_fitted=args.assume_fitted, segment_seconds=args.segment_seconds,
@@ -270,7 +285,7 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
     from softgrip_ros.nodes.dashboard import main as dashboard_main
 
     if args.port > 65535:
-        raise SoftgripError(f'--port must be at most 65535, got {args.port}')
+        raise ConfigError(f'--port must be at most 65535, got {args.port}')
     def text(value: str) -> str:  # a YAML string whatever it holds: '0123' is not a number
         return "'" + value.replace("'", "''") + "'"
 
@@ -284,6 +299,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     """Rebuild a trial's report from its bag alone."""
     from softgrip_ros.trials.report import summary_table, write_report
 
+    if args.out is not None and not args.out.strip():
+        raise ConfigError('--out needs a folder, got an empty one')
     bag = Path(args.bag)
     folder = Path(args.out) if args.out else bag.resolve().parent
     summary = write_report(bag, folder, plots=not args.no_plots)
@@ -304,11 +321,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for bag in args.bags:
         key = str(Path(bag))
         if key in trials:
-            raise SoftgripError(f'{bag} is given twice')
+            raise ConfigError(f'{bag} is given twice')
         trials[key] = load_trial(bag)
-    result = calibrate(trials)
-    first = next(iter(trials.values()))
-    rig = configuration_rig(first, next(iter(first.metadata['rigs'])))
+    with reading(', '.join(trials), 'trial bag'):
+        result = calibrate(trials)
+        first = next(iter(trials.values()))
+        rig = configuration_rig(first, next(iter(first.metadata['rigs'])))
     out = (Path(args.out) if args.out
            else Path(args.bags[0]).resolve().parent / 'calibrated_rig.yaml')
     text = calibrated_rig_text(rig, result['scale'], list(trials))
@@ -545,15 +563,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Overflow shows up as inf or nan in the results, which _print refuses in one line.
         with np.errstate(all='ignore'):
             return args.func(args)
+    except ConfigError as exc:
+        print(f'{PROG}: error: {one_line(str(exc), 400)}', file=sys.stderr)
+        return EXIT_BAD_INPUT
     except SoftgripError as exc:
-        print(f'{PROG}: error: {exc}', file=sys.stderr)
-        return 1
+        print(f'{PROG}: error: {one_line(str(exc), 400)}', file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:
         # A reader such as `head` went away; nothing is lost and nothing to report.
         sys.stderr.close()
         return 0
+    except Exception as exc:  # noqa: BLE001 - a bug: one line, and the traceback on request
+        if os.environ.get('SOFTGRIP_TRACEBACK'):
+            raise
+        print(f'{PROG}: internal error: {type(exc).__name__}: {one_line(str(exc))} (a bug; '
+              'SOFTGRIP_TRACEBACK=1 shows where)', file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == '__main__':

@@ -77,24 +77,24 @@ def test_grasp_table_and_demo_print_units(capsys):
 
 
 @pytest.mark.parametrize('argv, code, fragment', [
-    (['trial', 'run', '4.1', '--pose-topic', 'pose'], 1, 'must be an absolute topic name'),
-    (['trial', 'run', 'no_such_protocol'], 1, "no protocol 'no_such_protocol'"),
-    (['trial', 'run', '4.1', '--fake-stiffness-scale', '2'], 1, 'needs --fake'),
-    (['report', '/nonexistent/bag'], 1, 'is not a rosbag2 bag'),
-    (['calibrate', '/nonexistent/bag'], 1, 'is not a rosbag2 bag'),
+    (['trial', 'run', '4.1', '--pose-topic', 'pose'], 2, 'must be an absolute topic name'),
+    (['trial', 'run', 'no_such_protocol'], 2, "no protocol 'no_such_protocol'"),
+    (['trial', 'run', '4.1', '--fake-stiffness-scale', '2'], 2, 'needs --fake'),
+    (['report', '/nonexistent/bag'], 2, 'is not a rosbag2 bag'),
+    (['calibrate', '/nonexistent/bag'], 2, 'is not a rosbag2 bag'),
     (['model', 'psi', '--m', '2', '--n', '1', '--area', '1e-4'], 2, '--m: must be >= 3'),
     (['model', 'psi', '--m', '3', '--n', '0', '--area', '1e-4'], 2, '--n: must be >= 1'),
     (['model', 'psi', '--m', '3', '--n', '1', '--area', '0'], 2, '--area: must be > 0'),
     (['model', 'psi', '--m', '3', '--n', '1', '--area', 'nan'], 2, 'must be a finite number'),
     (['model', 'psi', '--m', 'x', '--n', '1', '--area', '1'], 2, 'not an integer'),
     (['model', 'contact', '--m', '3', '--n', '1', '--area', '1e-4', '--kx', '-1', '--ky', '1',
-      '--kz', '1'], 1, '--kx must be >= 0'),
+      '--kz', '1'], 2, '--kx must be >= 0'),
     (['model', 'grasp', '--force', '1', 'inf', '0', '--at', '0', '0', '0'], 2, 'finite'),
     (['model', 'grasp', '--config', '/nonexistent.yaml', '--force', '1', '0', '0', '--at', '0',
-      '0', '0'], 1, 'cannot read rig description'),
+      '0', '0'], 2, 'cannot read rig description'),
     (['model', 'frobnicate'], 2, 'invalid choice'),
     ([], 2, 'required'),
-    (['config', 'path', '../setup.py'], 1, 'plain file name'),
+    (['config', 'path', '../setup.py'], 2, 'plain file name'),
 ])
 def test_bad_input_is_one_line_without_traceback(capsys, argv, code, fragment):
     got, out, err = run(capsys, *argv)
@@ -113,25 +113,26 @@ def test_a_rig_whose_preloads_do_not_balance_is_a_one_line_error(tmp_path):
         [sys.executable, '-m', 'softgrip_ros.cli', 'model', 'grasp', '--config', str(one_tip),
          '--force', '-1', '0', '0', '--at', '0.05', '0.05', '0.05', '--json'],
         capture_output=True, text=True)
-    assert result.returncode == 1 and result.stdout == ''
+    assert result.returncode == 2 and result.stdout == ''   # a rig file that cannot be
     assert 'preloads do not balance' in result.stderr
     assert result.stderr.count('\n') == 1
 
 
-@pytest.mark.parametrize('argv, fragment', [
-    (['model', 'psi', '--m', '100000', '--n', '100000', '--area', '1e-4'], 'at most 100000'),
+@pytest.mark.parametrize('argv, code, fragment', [
+    (['model', 'psi', '--m', '100000', '--n', '100000', '--area', '1e-4'], 2, 'at most 100000'),
     (['model', 'contact', '--m', '3', '--n', '3', '--area', '1e300', '--kx', '1e308', '--ky',
-      '1', '--kz', '1'], 'not finite'),
-    (['model', 'grasp', '--force', '0', '0', '-100', '--at', '0.05', '0.05', '0.05'],
+      '1', '--kz', '1'], 1, 'not finite'),
+    (['model', 'grasp', '--force', '0', '0', '-100', '--at', '0.05', '0.05', '0.05'], 1,
      'small-displacement range'),
-    (['model', 'grasp', '--config', '', '--force', '1', '0', '0', '--at', '0', '0', '0'],
+    (['model', 'grasp', '--config', '', '--force', '1', '0', '0', '--at', '0', '0', '0'], 2,
      'empty one'),
     (['model', 'grasp', '--config', '/dev/null', '--force', '1', '0', '0', '--at', '0', '0',
-      '0'], 'the file is empty'),
+      '0'], 2, 'the file is empty'),
 ])
-def test_results_the_model_cannot_stand_behind_are_refused(capsys, argv, fragment):
-    code, out, err = run(capsys, *argv)
-    assert code == 1 and out == ''
+def test_results_the_model_cannot_stand_behind_are_refused(capsys, argv, code, fragment):
+    # 1: the command could not give a result it stands behind; 2: what it was given is bad.
+    got, out, err = run(capsys, *argv)
+    assert got == code and out == ''
     assert fragment in err and err.count('\n') == 1
 
 
@@ -140,7 +141,7 @@ def test_a_file_that_is_not_a_rig_is_not_quoted(capsys, tmp_path):
     other.write_text('password: hunter2\n')
     code, _, err = run(capsys, 'model', 'grasp', '--config', str(other), '--force', '1', '0',
                        '0', '--at', '0', '0', '0')
-    assert code == 1 and 'not a rig description' in err and 'hunter2' not in err
+    assert code == 2 and 'not a rig description' in err and 'hunter2' not in err
 
 
 def test_ros_args_are_ignored():

@@ -17,13 +17,14 @@ from dataclasses import dataclass
 import math
 from pathlib import Path
 import re
+import reprlib
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 import yaml
 
-from softgrip_ros.errors import ConfigError
+from softgrip_ros.errors import ConfigError, reads
 from softgrip_ros.model.contact import (
     REFERENCE_KX_PER_AREA,
     REFERENCE_KY_PER_AREA,
@@ -279,10 +280,26 @@ _Yaml12FloatLoader.add_implicit_resolver(
     list('-+0123456789.'))
 
 
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxstring = 2, 4, 4, 60
+
+
 def shown(value: Any, limit: int = 40) -> str:
-    """Return repr(value), cut short: messages name bad values without quoting whole files."""
-    text = repr(value)
+    """Return repr(value), cut short: messages name bad values without quoting whole files.
+
+    Cut while it is formatted, not after: a YAML alias bomb is a small file whose full repr
+    would not fit in memory.
+    """
+    text = _SHORT.repr(value)
     return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
+def _finite(value: Any) -> bool:
+    # An int of 400 digits is a number that no float holds: not finite, not an OverflowError.
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def safe_load_yaml(text: str) -> Any:
@@ -338,6 +355,8 @@ class YamlReader:
             raise self.fail(where, 'missing')
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(where, f'must be a number, got {shown(value)}')
+        if not _finite(value) and isinstance(value, int):
+            raise self.fail(where, f'must be a finite number, got {shown(value)}')
         value = float(value)
         if math.isnan(value) or (math.isinf(value) and not allow_inf):
             raise self.fail(where, f'must be a finite number, got {shown(value)}')
@@ -359,7 +378,7 @@ class YamlReader:
         value = self.require(table, key, path)
         if (not isinstance(value, list) or len(value) != 3
                 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-                or not all(math.isfinite(v) for v in value)):
+                or not all(_finite(v) for v in value)):
             raise self.fail(where, f'must be a list of 3 finite numbers, got {shown(value)}')
         return np.array(value, dtype=float)
 
@@ -470,6 +489,8 @@ def read_yaml_file(path: str | Path, what: str) -> Any:
         raise ConfigError(f'{file}: not a UTF-8 text file') from None
     try:
         return safe_load_yaml(text)
+    except RecursionError:
+        raise ConfigError(f'{file}: nested too deeply to be a {what}') from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
@@ -477,6 +498,7 @@ def read_yaml_file(path: str | Path, what: str) -> Any:
         raise ConfigError(f'{file}: {problem}{where}') from None
 
 
+@reads('rig description')
 def load_rig(path: str | Path) -> RigDescription:
     """Read and validate a rig description file; every failure is one ConfigError line."""
     return parse_rig(read_yaml_file(path, 'rig description'), str(path))

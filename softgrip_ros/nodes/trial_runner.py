@@ -48,7 +48,7 @@ import yaml
 
 from softgrip_ros import __version__
 from softgrip_ros.control.realtime import freeze_startup_objects
-from softgrip_ros.errors import SoftgripError
+from softgrip_ros.errors import ConfigError, SoftgripError
 from softgrip_ros.model.rig import load_rig, parse_rig, safe_load_yaml
 from softgrip_ros.nodes._common import LATCHED, release_executor
 from softgrip_ros.nodes.recorder import TopicRecorder
@@ -525,7 +525,7 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
     out = out if out is not None else default_output(protocol)
     try:
         if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise SoftgripError(f'{out} exists and is not an empty folder: choose another --out')
+            raise ConfigError(f'{out} exists and is not an empty folder: choose another --out')
         out.mkdir(parents=True, exist_ok=True)
         shutil.copy(protocol_path, out / 'protocol.yaml')
         protocol_text = Path(protocol_path).read_text()

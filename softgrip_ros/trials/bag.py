@@ -36,7 +36,7 @@ from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore
 import yaml
 
-from softgrip_ros.errors import SoftgripError
+from softgrip_ros.errors import ConfigError, SoftgripError
 
 BAG_VERSION = 9          # rosbag2's metadata version in Jazzy
 METADATA = 'metadata.yaml'
@@ -246,12 +246,12 @@ def read_bag(path: str | Path,
     """Open a bag with rosbags for reading; raise SoftgripError (one line) if it cannot be."""
     bag = Path(path)
     if not (bag / METADATA).is_file():
-        raise SoftgripError(f'{bag} is not a rosbag2 bag (no {METADATA})')
+        raise ConfigError(f'{bag} is not a rosbag2 bag (no {METADATA})')
     reader = Reader(bag)
     try:
         reader.open()
     except (ReaderError, OSError, KeyError, ValueError) as exc:
-        raise SoftgripError(f'cannot read the bag {bag}: {exc}') from None
+        raise ConfigError(f'cannot read the bag {bag}: {exc}') from None
     return reader
 
 

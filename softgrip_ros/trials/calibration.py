@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from softgrip_ros.errors import ConfigError
+from softgrip_ros.errors import ConfigError, reads
 from softgrip_ros.model.rig import YamlReader, read_yaml_file
 
 GRAVITY = 9.80665
@@ -94,6 +94,7 @@ def _read_yaml(path: str | Path) -> tuple[YamlReader, object]:
     return YamlReader(str(Path(path).expanduser())), read_yaml_file(path, 'calibration file')
 
 
+@reads('calibration file')
 def load_calibration(path: str | Path) -> ImuCalibration:
     """Read an IMU calibration file; any problem is one ConfigError naming the file and key."""
     r, data = _read_yaml(path)
@@ -230,6 +231,7 @@ def now_iso() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
 
 
+@reads('calibration file')
 def load_load_cell_calibration(path: str | Path) -> LoadCellCalibration:
     """Read a load-cell calibration file; any problem is one ConfigError naming the key."""
     r, data = _read_yaml(path)

@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from softgrip_ros.errors import ConfigError
+from softgrip_ros.errors import ConfigError, reads
 from softgrip_ros.model.estimator import rig_with_overrides
 from softgrip_ros.model.rig import (
     RigDescription,
@@ -171,6 +171,7 @@ def parse_protocol(data: Any, source: str = 'protocol') -> Protocol:
     return Protocol(name.strip(), title, tuple(configurations), steady, sweep, source)
 
 
+@reads('protocol')
 def load_protocol(path: str | Path) -> Protocol:
     """Read and validate a protocol file; every failure is one ConfigError line."""
     return parse_protocol(read_yaml_file(path, 'protocol'), str(path))

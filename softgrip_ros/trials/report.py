@@ -35,7 +35,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 import yaml
 
-from softgrip_ros.errors import SoftgripError
+from softgrip_ros.errors import ConfigError, SoftgripError, reading, reads
 from softgrip_ros.model.rig import RigDescription, parse_rig, safe_load_yaml
 from softgrip_ros.trials.bag import read_bag, typestore
 
@@ -94,21 +94,22 @@ def _custom(reader: Any) -> dict[str, str]:
     return info.get('custom_data') or {}
 
 
+@reads('trial bag')
 def load_trial(bag: str | Path) -> TrialData:
     """Read what the report needs from a bag; one-line SoftgripError if it is not a trial."""
     reader = read_bag(bag)
     try:
         custom = _custom(reader)
         if 'softgrip.protocol' not in custom:
-            raise SoftgripError(f'{bag} is not a softgrip trial bag (no softgrip.protocol in '
-                                'its metadata)')
+            raise ConfigError(f'{bag} is not a softgrip trial bag (no softgrip.protocol in '
+                              'its metadata)')
         metadata = {}
         for key, value in custom.items():
             name = key.removeprefix('softgrip.')
             try:
                 metadata[name] = json.loads(value) if name in ('rigs', 'calibrations') else value
             except json.JSONDecodeError:
-                raise SoftgripError(f'{bag}: metadata {key} is not JSON') from None
+                raise ConfigError(f'{bag}: metadata {key} is not JSON') from None
         pose_topic = metadata.get('pose_topic', '/fake_rig/truth/pose')
         wanted = {**TOPICS, 'pose': pose_topic}
         by_topic = {topic: name for name, topic in wanted.items()}
@@ -120,8 +121,8 @@ def load_trial(bag: str | Path) -> TrialData:
                        if c.topic in by_topic or c.topic == EVENT_TOPIC]
         for c in connections:
             if c.topic == pose_topic and c.msgtype != 'geometry_msgs/msg/PoseStamped':
-                raise SoftgripError(f'the pose topic {pose_topic} is {c.msgtype}: the report '
-                                    'needs geometry_msgs/msg/PoseStamped')
+                raise ConfigError(f'the pose topic {pose_topic} is {c.msgtype}: the report '
+                                  'needs geometry_msgs/msg/PoseStamped')
         for c in reader.connections:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
         for connection, stamp, raw in reader.messages(connections=connections):
@@ -158,7 +159,7 @@ def _values(message: Any) -> list[float]:
     if hasattr(message, 'vector'):
         v = message.vector
         return [v.x, v.y, v.z]
-    raise SoftgripError(f'unexpected message {type(message).__name__} in a trial bag')
+    raise ConfigError(f'unexpected message {type(message).__name__} in a trial bag')
 
 
 def _window(series: tuple[np.ndarray, np.ndarray], start: float,
@@ -171,7 +172,7 @@ def configuration_rig(data: TrialData, configuration: str) -> RigDescription:
     """Return the rig file a trial recorded for one of its configurations."""
     texts = data.metadata.get('rigs') or {}
     if configuration not in texts:
-        raise SoftgripError(f'the bag has no rig file for configuration {configuration}')
+        raise ConfigError(f'the bag has no rig file for configuration {configuration}')
     return parse_rig(safe_load_yaml(texts[configuration]), f'configuration {configuration}')
 
 
@@ -192,12 +193,12 @@ def steady_values(data: TrialData) -> list[StepValues]:
         direction = configuration_rig(data, configuration).external_force.direction
         capture = next((e for e in mine if e['kind'] == 'capture_reference'), None)
         if capture is None:
-            raise SoftgripError(f'configuration {configuration}: no capture_reference event')
+            raise ConfigError(f'configuration {configuration}: no capture_reference event')
         poses = _window(data.series['pose'], capture['time'] - REFERENCE_WINDOW,
                         capture['time'])
         if not len(poses):
-            raise SoftgripError(f'configuration {configuration}: no pose on the pose topic '
-                                'when the reference was captured')
+            raise ConfigError(f'configuration {configuration}: no pose on the pose topic '
+                              'when the reference was captured')
         p_ref = poses[:, :3].mean(axis=0)
         r_ref = Rotation.from_quat(poses[:, 3:]).mean()
         for e in mine:
@@ -208,8 +209,8 @@ def steady_values(data: TrialData) -> list[StepValues]:
                       for name in ('pose', *TOPICS)}
             missing = [name for name, values in window.items() if not len(values)]
             if missing:
-                raise SoftgripError(f'configuration {configuration}, F1 = {e["value"]:g} N: '
-                                    f'nothing on {", ".join(missing)} in the hold\'s window')
+                raise ConfigError(f'configuration {configuration}, F1 = {e["value"]:g} N: '
+                                  f'nothing on {", ".join(missing)} in the hold\'s window')
             pose = window['pose']
             turn = (r_ref.inv() * Rotation.from_quat(pose[:, 3:])).as_rotvec().mean(axis=0)
             # Both in the cube's reference frame, as the model's screw is: a camera's pose
@@ -274,8 +275,8 @@ def summarize(data: TrialData) -> dict[str, Any]:
     """Return summary.json's content."""
     steps = steady_values(data)
     if not steps:
-        raise SoftgripError('the bag holds no completed configuration (no release event): '
-                            'nothing to report')
+        raise ConfigError('the bag holds no completed configuration (no release event): '
+                          'nothing to report')
     configurations: dict[str, Any] = {}
     for name in dict.fromkeys(s.configuration for s in steps):
         configurations[name] = errors([s for s in steps if s.configuration == name])
@@ -422,7 +423,8 @@ def write_report(bag: str | Path, folder: str | Path | None = None,
     """Build summary.json, report.md and the plots from a bag into folder (default: beside it)."""
     bag = Path(bag)
     target = Path(folder) if folder is not None else bag.parent
-    summary = summarize(load_trial(bag))
+    with reading(bag, 'trial bag'):
+        summary = summarize(load_trial(bag))
     try:
         target.mkdir(parents=True, exist_ok=True)
         names = plot(summary, target) if plots else []

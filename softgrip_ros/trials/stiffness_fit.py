@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 import yaml
 
-from softgrip_ros.errors import SoftgripError
+from softgrip_ros.errors import ConfigError, SoftgripError
 from softgrip_ros.model.estimator import rig_with_overrides
 from softgrip_ros.model.rig import RigDescription
 from softgrip_ros.trials.report import (
@@ -97,8 +97,8 @@ def groups(trials: dict[str, TrialData]) -> list[Group]:
             weights = np.array([1.0 / abs(predicted[i]) for i in components])
             out.append(Group(name, rig, mine, measured, components, weights))
     if not out:
-        raise SoftgripError('no trial has a configuration with two or more completed steps: '
-                            'nothing to fit')
+        raise ConfigError('no trial has a configuration with two or more completed steps: '
+                          'nothing to fit')
     return out
 
 
