@@ -37,7 +37,8 @@ class DeviceError(SoftgripError):
 
 def one_line(text: str, limit: int = 160) -> str:
     """Return ``text`` on one line (whitespace runs collapsed), cut to ``limit`` characters."""
-    flat = ' '.join(str(text).split())
+    # A file's \ud800 escape is a lone surrogate in the message, which no terminal can print.
+    flat = ' '.join(str(text).encode('utf-8', 'backslashreplace').decode('utf-8').split())
     return flat if len(flat) <= limit else flat[:limit - 3] + '...'
 
 

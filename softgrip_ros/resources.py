@@ -27,10 +27,14 @@ def config_dirs() -> list[Path]:
     return dirs
 
 
+#: The longest file name the file systems take (bytes); a longer one is an OSError to stat.
+NAME_MAX = 255
+
+
 def config_file(name: str) -> Path:
     """Return the path of an installed config file such as 'rig.yaml'."""
-    if not name or Path(name).name != name:
-        raise ConfigError(f'config file name must be a plain file name, got {name!r}')
+    if not name or Path(name).name != name or len(name.encode()) > NAME_MAX:
+        raise ConfigError(f'config file name must be a plain file name, got {name[:60]!r}')
     for directory in config_dirs():
         candidate = directory / name
         if candidate.is_file():

@@ -19,8 +19,15 @@ refused with 403. On loopback, a request whose ``Host`` is not a loopback name i
 so another web site cannot reach the page through a DNS name of its own pointed at 127.0.0.1.
 The API refuses requests a browser marks as sent by another site (``Sec-Fetch-Site``), and the
 controls take only JSON with an ``X-Softgrip-Request`` header, which another site's page cannot
-send without the CORS consent this server never gives. At most ``max_connections`` requests
-are served at once (the rest are closed unanswered), so slow clients cannot take every thread.
+send without the CORS consent this server never gives; a browser's control request from
+another origin (its ``Origin`` header) is refused too.
+
+Slow clients cannot hold the e-stop off. A request (its line, headers and body) must arrive
+within REQUEST_DEADLINE of the connection, or the connection is dropped: a client that sends
+one byte every few seconds is not waited for. At most ``max_connections`` connections are read
+at once, and a new one takes the place of the one that has been reading longest, so even a
+crowd of slow clients cannot keep a control request from being read. Every connection carries
+one request (``Connection: close``), and a control body's JSON is at most MAX_JSON_DEPTH deep.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import hmac
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
+import io
 import ipaddress
 import json
 import re
@@ -50,6 +58,8 @@ TOKEN_COOKIE = 'softgrip_token'
 TOKEN_CHARACTERS = re.compile(r'[A-Za-z0-9._~-]{8,128}')
 REFUSAL_LOG_PERIOD = 5.0   # s: one log line per period at most, with the count since
 MAX_BODY = 4096          # bytes: a control request is a few dozen
+MAX_JSON_DEPTH = 4       # a control is one flat object
+REQUEST_DEADLINE = 3.0   # s from the connection to the whole request (line, headers, body)
 KEEPALIVE = 1.0          # s between comment lines on an idle stream
 #: s between resends of an unchanged state: the page ages each diagnostic by its last receipt.
 STATE_REFRESH = 1.0
@@ -114,7 +124,7 @@ class DashboardServer:
 
     def __init__(self, board: Board, controls: Controls, host: str = '127.0.0.1',
                  port: int = 8080, token: str = '', max_streams: int = 8,
-                 max_connections: int = 32,
+                 max_connections: int = 128,
                  log: Callable[[str], None] = lambda _line: None) -> None:
         if not host.strip():
             raise SoftgripError('the dashboard host is empty: give an address (127.0.0.1, '
@@ -133,7 +143,7 @@ class DashboardServer:
         handler = type('Handler', (_Handler,), {'dashboard': self})
         server_class = type('Server', (_LimitedServer,), {
             'address_family': socket.AF_INET6 if ':' in host else socket.AF_INET,
-            'slots': threading.BoundedSemaphore(max_connections)})
+            'slots': max_connections})
         try:
             self._http = server_class((host.strip('[]'), port), handler)
         except OSError as exc:
@@ -177,28 +187,72 @@ class DashboardServer:
 
 
 class _LimitedServer(ThreadingHTTPServer):
-    """A threading server that serves at most ``slots`` connections at once."""
+    """A threading server that reads at most ``slots`` requests at once, the newest first.
 
-    slots: threading.BoundedSemaphore
+    When every slot is taken, the connection that has been reading longest is dropped for the
+    new one: a crowd of slow clients (each of them dropped at its deadline anyway) cannot keep
+    a quick request, an e-stop, from being read.
+    """
+
+    slots: int
     daemon_threads = True
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._reading: dict[Any, float] = {}   # connection -> when it was accepted
+        self._reading_lock = threading.Lock()
+        self.dropped = 0
+        super().__init__(*args, **kwargs)
+
     def process_request(self, request: Any, client_address: Any) -> None:
-        """Start a thread for the connection if a slot is free, else close it at once."""
-        if not self.slots.acquire(blocking=False):
-            self.shutdown_request(request)
-            return
-        try:
-            super().process_request(request, client_address)
-        except Exception:
-            self.slots.release()
-            raise
+        """Start a thread for the connection, dropping the longest-reading one if need be."""
+        with self._reading_lock:
+            if len(self._reading) >= self.slots:
+                oldest = min(self._reading, key=self._reading.__getitem__)
+                del self._reading[oldest]
+                self.dropped += 1
+                try:
+                    oldest.shutdown(socket.SHUT_RDWR)   # its thread's read ends, and so does it
+                except OSError:
+                    pass
+            self._reading[request] = time.monotonic()
+        super().process_request(request, client_address)
+
+    def read(self, request: Any) -> None:
+        """Free the slot of a connection whose request has been read (or that is ending)."""
+        with self._reading_lock:
+            self._reading.pop(request, None)
 
     def process_request_thread(self, request: Any, client_address: Any) -> None:
-        """Serve the connection, then give its slot back."""
+        """Serve the connection, then make sure its slot is free."""
         try:
             super().process_request_thread(request, client_address)
         finally:
-            self.slots.release()
+            self.read(request)
+
+
+class _DeadlineReader(io.RawIOBase):
+    """A socket's input that ends in TimeoutError at a deadline, however the bytes trickle.
+
+    A socket timeout bounds one wait; a client sending a byte now and then never meets it.
+    Each read here waits at most what is left until ``deadline`` (monotonic).
+    """
+
+    def __init__(self, connection: socket.socket, deadline: float) -> None:
+        super().__init__()
+        self._connection = connection
+        self.deadline = deadline
+
+    def readable(self) -> bool:
+        """Return True: this is an input."""
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        """Read what has come, waiting no later than the deadline."""
+        left = self.deadline - time.monotonic()
+        if left <= 0.0:
+            raise TimeoutError('the request did not arrive in time')
+        self._connection.settimeout(left)
+        return self._connection.recv_into(buffer)
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -208,10 +262,22 @@ class _Handler(BaseHTTPRequestHandler):
     server_version = 'softgrip-dashboard'
     sys_version = ''
     protocol_version = 'HTTP/1.1'
-    timeout = 10.0    # s: a client that sends its request this slowly is dropped
+    timeout = 10.0    # s: how long a write (a stream's frame) may wait for a slow reader
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base's name
         """Keep rclpy's log free of one line per request; refusals are logged instead."""
+
+    def setup(self) -> None:
+        """Read the request through a deadline (REQUEST_DEADLINE from the connection)."""
+        super().setup()
+        self.rfile = io.BufferedReader(_DeadlineReader(self.connection, time.monotonic()
+                                                       + REQUEST_DEADLINE))
+        self.close_connection = True   # one request per connection
+
+    def _request_read(self) -> None:
+        # Its slot goes to the next connection, and writes get the ordinary timeout.
+        self.server.read(self.request)
+        self.connection.settimeout(self.timeout)
 
     # Access --------------------------------------------------------------------------------
 
@@ -258,10 +324,10 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _send(self, status: HTTPStatus, body: bytes, kind: str,
               extra: dict[str, str] | None = None) -> None:
-        if status >= 400:
-            # A refused request's body may be unread: never let it be parsed as the next one.
-            self.close_connection = True
+        self._request_read()
+        self.close_connection = True
         self.send_response(status)
+        self.send_header('Connection', 'close')
         self.send_header('Content-Type', kind)
         self.send_header('Content-Length', str(len(body)))
         for name, value in {**SECURITY_HEADERS, **(extra or {})}.items():
@@ -316,7 +382,9 @@ class _Handler(BaseHTTPRequestHandler):
                        'text/plain; charset=utf-8')
             return
         try:
+            self._request_read()
             self.send_response(HTTPStatus.OK)
+            self.send_header('Connection', 'close')
             self.send_header('Content-Type', 'text/event-stream')
             for name, value in SECURITY_HEADERS.items():
                 self.send_header(name, value)
@@ -362,6 +430,10 @@ class _Handler(BaseHTTPRequestHandler):
             self._refuse('a control request needs the X-Softgrip-Request header (the page '
                          'sends it)')
             return
+        origin = self.headers.get('Origin')
+        if origin is not None and origin != f'http://{self.headers.get("Host", "")}':
+            self._refuse(f'a control from another origin ({origin[:80]!r})')
+            return
         request = self._body()
         if request is None:
             return
@@ -400,8 +472,13 @@ class _Handler(BaseHTTPRequestHandler):
                                                 f'a control body is 0-{MAX_BODY} bytes'})
             self.close_connection = True
             return None
+        data = self.rfile.read(length)
+        if json_depth(data) > MAX_JSON_DEPTH:
+            self._json(HTTPStatus.BAD_REQUEST, {'ok': False, 'message': 'the body is nested '
+                                                f'deeper than {MAX_JSON_DEPTH}'})
+            return None
         try:
-            request = json.loads(self.rfile.read(length) or b'null')
+            request = json.loads(data or b'null')
         except (ValueError, UnicodeDecodeError):
             request = None
         if not isinstance(request, dict):
@@ -409,6 +486,32 @@ class _Handler(BaseHTTPRequestHandler):
                                                 'message': 'the body must be a JSON object'})
             return None
         return request
+
+
+def json_depth(data: bytes) -> int:
+    """Return how deep arrays and objects nest in JSON text (brackets inside strings aside).
+
+    Counted before parsing: the parser recurses, and 2,000 nested brackets were a
+    RecursionError in the request's thread.
+    """
+    depth = deepest = 0
+    in_string = escaped = False
+    for byte in data:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif byte == 0x5C:      # backslash
+                escaped = True
+            elif byte == 0x22:      # closing quote
+                in_string = False
+        elif byte == 0x22:
+            in_string = True
+        elif byte in (0x5B, 0x7B):  # [ {
+            depth += 1
+            deepest = max(deepest, depth)
+        elif byte in (0x5D, 0x7D):  # ] }
+            depth -= 1
+    return deepest
 
 
 def _flag(request: dict[str, Any], key: str) -> bool:

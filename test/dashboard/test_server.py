@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import http.client
 import json
+import select
 import socket
 import time
 
 import pytest
-from waiting import wait_for
 
 from softgrip_ros.dashboard.board import Board
 from softgrip_ros.dashboard.server import TOKEN_COOKIE, DashboardServer, access_token, is_loopback
@@ -242,32 +242,81 @@ def test_refusals_are_counted_each_and_logged_at_most_once_a_period():
         server.close()
 
 
-def test_slow_clients_cannot_take_more_than_the_connection_limit():
-    server = DashboardServer(Board(), RecordingControls(), port=0, max_connections=2)
-    server.start()
-    idle = [socket.create_connection(('127.0.0.1', server.port)) for _ in range(2)]
+def closed_by_the_server(connection: socket.socket, timeout: float = 10.0) -> bool:
+    """Return whether the server ends the connection (EOF or a reset) within ``timeout``."""
+    connection.settimeout(timeout)
     try:
-        time.sleep(0.3)   # both accepted, each holding a thread while it sends nothing
-        extra = socket.create_connection(('127.0.0.1', server.port), timeout=10)
-        extra.sendall(b'GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n')
-        try:
-            answer = extra.recv(100)
-        except ConnectionResetError:   # closed with our request unread: a reset, as good
-            answer = b''
-        assert answer == b''   # closed unanswered
-        extra.close()
-        idle.pop().close()
+        return connection.recv(100) == b''
+    except ConnectionResetError:
+        return True
+    except TimeoutError:
+        return False
 
-        def served_again() -> bool:
-            try:   # until the closed connection's thread has given its slot back
-                return call(server, 'GET', '/api/state')[0] == 200
-            except (ConnectionError, http.client.HTTPException):
-                return False
-        assert wait_for(served_again, 10)
+
+def test_a_client_that_dribbles_its_request_is_dropped_at_the_deadline():
+    # One byte every half second: each read is quick, and a per-read timeout never fires.
+    server = DashboardServer(Board(), RecordingControls(), port=0)
+    server.start()
+    slow = socket.create_connection(('127.0.0.1', server.port))
+    try:
+        request = b'GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Pad: ' + b'a' * 64
+        dropped = False
+        for byte in request[:20]:   # ten seconds of it, were it let: past the 3 s deadline
+            try:
+                slow.sendall(bytes([byte]))
+            except (BrokenPipeError, ConnectionResetError):
+                dropped = True
+                break
+            if select.select([slow], [], [], 0.5)[0]:   # readable: the server's EOF
+                dropped = closed_by_the_server(slow, 1.0)
+                break
+        assert dropped   # while it was still sending: a per-read timeout would wait for ever
+        assert call(server, 'GET', '/api/state')[0] == 200
+    finally:
+        slow.close()
+        server.close()
+
+
+def test_slow_clients_cannot_keep_a_control_from_being_read():
+    # Every slot held by clients that send nothing: a new connection takes the place of the
+    # one that has been reading longest, and the e-stop is answered.
+    server = DashboardServer(Board(), controls := RecordingControls(), port=0,
+                             max_connections=4)
+    server.start()
+    idle = [socket.create_connection(('127.0.0.1', server.port)) for _ in range(4)]
+    try:
+        time.sleep(0.3)   # all four accepted, each holding a slot while it sends nothing
+        status, _, body = call(server, 'POST', '/api/estop', {'engaged': True}, CONTROL)
+        assert status == 200 and json.loads(body)['ok'] and controls.calls == [('estop', True)]
+        assert closed_by_the_server(idle[0])   # the longest-waiting one made room
+        assert server._http.dropped >= 1
     finally:
         for connection in idle:
             connection.close()
         server.close()
+
+
+@pytest.mark.parametrize('body, message', [
+    (b'[' * 2000 + b']' * 2000, 'nested deeper than'),
+    (b'{"engaged": [[[[[true]]]]]}', 'nested deeper than'),
+    (b'{"engaged": "[[[[[[[[[["}', 'engaged must be true or false'),
+])
+def test_deep_json_is_refused_in_one_line(served, capfd, body, message):
+    server, _, controls = served
+    status, _, answer = call(server, 'POST', '/api/estop', body, CONTROL)
+    assert status == 400 and message in json.loads(answer)['message']
+    assert controls.calls == [] and 'Traceback' not in capfd.readouterr().err
+
+
+def test_a_control_from_another_origin_is_refused(served):
+    server, _, controls = served
+    host = f'127.0.0.1:{server.port}'
+    status, _, _ = call(server, 'POST', '/api/estop', {'engaged': True},
+                        {**CONTROL, 'Origin': 'http://evil.example'})
+    assert status == 403 and controls.calls == []
+    status, _, _ = call(server, 'POST', '/api/estop', {'engaged': True},
+                        {**CONTROL, 'Origin': f'http://{host}'})
+    assert status == 200 and controls.calls == [('estop', True)]
 
 
 def test_an_empty_host_is_one_line_error():
