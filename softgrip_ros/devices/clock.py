@@ -133,6 +133,8 @@ class DeviceClockMapper:
         self.resets = 0
         self.suspects = 0
         self.last_device_us: int | None = None  # the last sample's unwrapped time; None: suspect
+        self.took_back = False   # whether the last sample showed the one before it was bad
+        self.last_kind = 'believed'   # what the last sample was: believed, suspect or replay
         self._restart()
 
     def reset(self) -> None:
@@ -189,12 +191,13 @@ class DeviceClockMapper:
         """Feed one sample; return its stamp (host nanoseconds at which it was taken)."""
         if not 0 <= device_time_us < TIME_MODULO:
             raise ConfigError(f'device time must be a uint32, got {device_time_us!r}')
+        self.took_back = False
         if self._last_raw is None:
             return self._believe(self._begin(device_time_us, arrival_ns), device_time_us,
                                  arrival_ns)
         step = signed_step(device_time_us, self._last_raw)
         if step <= 0 and device_time_us in self._recent:
-            self.last_device_us = None
+            self.last_device_us, self.last_kind = None, 'replay'
             return self._recent[device_time_us]  # a replay: what was said of it the first time
         period_ns = self._period_ns
         if step < 0 and self._undo is not None and self._undo[0] is not None \
@@ -234,6 +237,7 @@ class DeviceClockMapper:
          self._bucket_count, self._points, self._offset_s, self._drift) = self._undo
         self._undo = None
         self.suspects += 1
+        self.took_back = True
 
     def _believe(self, device_us: int, raw: int, arrival_ns: int) -> int:
         if self._nominal_ns is not None and self._last_raw is not None and not self._run:
@@ -249,7 +253,7 @@ class DeviceClockMapper:
         # No sample was taken after it arrived: a fit extrapolated past its points (a drift
         # estimate still settling) is held to that.
         stamp = min(self._map(device_us), arrival_ns - self._latency_ns)
-        self.last_device_us = device_us
+        self.last_device_us, self.last_kind = device_us, 'believed'
         return self._said(raw, stamp)
 
     def _said(self, raw: int, stamp: int) -> int:
@@ -270,7 +274,7 @@ class DeviceClockMapper:
         stamp = arrival_ns - self._latency_ns
         if self._period_ns is not None and self._last_stamp_ns is not None:
             stamp = min(self._last_stamp_ns + self._period_ns, stamp)
-        self.last_device_us = None
+        self.last_device_us, self.last_kind = None, 'suspect'
         return self._said(raw, stamp)
 
     @staticmethod
@@ -426,27 +430,51 @@ def stamp_burst(clock: DeviceClockMapper | ArrivalClock, arrival_ns: int,
                   else arrival_ns - clock.latency_ns)
         return [newest - (n - 1 - i) * period_ns for i in range(n)]
     out_of_line = off_the_rising_run(clock.last_raw, device_times_us, clock.period_us)
-    stamps, believed = [], []
+    stamps: list[int] = []
+    seen: list[tuple[int, int | None, str]] = []   # (resets, unwrapped time, kind) per sample
     for i, t in enumerate(device_times_us):
         stamps.append(clock.suspect(arrival_ns, t) if i in out_of_line
                       else clock.stamp(arrival_ns, t))
-        believed.append((clock.resets, clock.last_device_us))
+        if clock.took_back:   # the last believed sample of this burst was bad after all
+            j = next((j for j in range(i - 1, -1, -1) if seen[j][2] == 'believed'), None)
+            if j is not None:
+                seen[j] = (seen[j][0], None, 'suspect')
+        seen.append((clock.resets, clock.last_device_us, clock.last_kind))
     if n > 1:
-        current = [(device_us, i) for i, (resets, device_us) in enumerate(believed)
-                   if resets == clock.resets and device_us is not None]
+        current = [(device_us, i) for i, (resets, device_us, kind) in enumerate(seen)
+                   if resets == clock.resets and kind == 'believed']
         if len(current) > 1:
             anchor_us, anchor = max(current)
             scale = 1000.0 * (1.0 + clock.drift_ppm * 1e-6)
             for device_us, i in current:
                 stamps[i] = stamps[anchor] - round((anchor_us - device_us) * scale)
-        # A suspect between believed samples of the burst goes where its place says: as far
-        # between them as it is in the burst (a sample per period), never past the next one.
-        kept = [i for _, i in current]
-        for before, after in zip(kept, kept[1:]):
-            for i in range(before + 1, after):
-                share = (i - before) / (after - before)
-                stamps[i] = stamps[before] + round(share * (stamps[after] - stamps[before]))
+        _place_suspects(stamps, [kind for _, _, kind in seen], sorted(i for _, i in current),
+                        clock.period_us, arrival_ns - clock.latency_ns)
     return stamps
+
+
+def _place_suspects(stamps: list[int], kinds: list[str], kept: list[int],
+                    period_us: float | None, latest_ns: int) -> None:
+    # A suspect goes where its place in the burst says, a period a place: between the believed
+    # samples around it, or from the nearest one on its side, never after ``latest_ns``.
+    # Replays keep the stamps of what they repeat (the drivers drop them).
+    if not kept:
+        return
+    period_ns = round(period_us * 1000.0) if period_us else None
+    for i, kind in enumerate(kinds):
+        if kind != 'suspect':
+            continue
+        before = max((k for k in kept if k < i), default=None)
+        after = min((k for k in kept if k > i), default=None)
+        if before is not None and after is not None:
+            share = (i - before) / (after - before)
+            stamps[i] = stamps[before] + round(share * (stamps[after] - stamps[before]))
+        elif period_ns is None:
+            continue
+        elif after is not None:
+            stamps[i] = stamps[after] - (after - i) * period_ns
+        else:
+            stamps[i] = min(stamps[before] + (i - before) * period_ns, latest_ns)
 
 
 def off_the_rising_run(last_raw: int | None, device_times_us: list[int],
