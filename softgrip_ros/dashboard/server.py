@@ -43,6 +43,7 @@ import json
 import re
 import secrets
 import socket
+import sys
 import threading
 import time
 from typing import Any, Protocol
@@ -129,6 +130,8 @@ class DashboardServer:
         if not host.strip():
             raise SoftgripError('the dashboard host is empty: give an address (127.0.0.1, '
                                 '0.0.0.0, ::1, ...)')
+        if max_connections < 1 or max_streams < 1:
+            raise SoftgripError('the dashboard needs at least one connection and one stream')
         self.board = board
         self.controls = controls
         self.host = host
@@ -187,13 +190,15 @@ class DashboardServer:
 
 
 class _LimitedServer(ThreadingHTTPServer):
-    """A threading server that reads at most ``slots`` requests at once, the newest first.
+    """A threading server that reads at most ``slots`` requests at once.
 
     When every slot is taken, the connection that has been reading longest is dropped for the
     new one: a crowd of slow clients (each of them dropped at its deadline anyway) cannot keep
     a quick request, an e-stop, from being read.
     """
 
+    # Dropped and slow connections end in these; none is worth a traceback on stderr.
+    QUIET_ERRORS = (BrokenPipeError, ConnectionResetError, ConnectionAbortedError, TimeoutError)
     slots: int
     daemon_threads = True
 
@@ -215,7 +220,16 @@ class _LimitedServer(ThreadingHTTPServer):
                 except OSError:
                     pass
             self._reading[request] = time.monotonic()
-        super().process_request(request, client_address)
+        try:
+            super().process_request(request, client_address)
+        except Exception:
+            self.read(request)
+            raise
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        """Say nothing of a client that went away or was dropped; the rest as the base does."""
+        if not isinstance(sys.exc_info()[1], self.QUIET_ERRORS):
+            super().handle_error(request, client_address)
 
     def read(self, request: Any) -> None:
         """Free the slot of a connection whose request has been read (or that is ending)."""
@@ -437,6 +451,9 @@ class _Handler(BaseHTTPRequestHandler):
         request = self._body()
         if request is None:
             return
+        # Read whole: its slot is free before the control runs (an enable can wait seconds),
+        # so a crowd of new connections cannot drop it and lose its answer.
+        self._request_read()
         d = self.dashboard
         try:
             if parts.path == '/api/estop':

@@ -132,7 +132,7 @@ class DeviceClockMapper:
         self._rank = bucket_rank
         self.resets = 0
         self.suspects = 0
-        self.last_device_us: int | None = None  # the last sample's unwrapped time; None: suspect
+        self.last_device_us: int | None = None  # the last believed sample's unwrapped time
         self.took_back = False   # whether the last sample showed the one before it was bad
         self.last_kind = 'believed'   # what the last sample was: believed, suspect or replay
         self._restart()
@@ -209,8 +209,11 @@ class DeviceClockMapper:
             self._take_back()
             step = signed_step(device_time_us, self._last_raw)
         device_us = self._last_device_us + step
-        if step < 0 and device_time_us < BOOT_WINDOW_US <= self._last_raw:
-            return self._suspect(device_time_us, arrival_ns, 'boot')  # back near zero
+        if device_time_us < BOOT_WINDOW_US <= self._last_raw and (
+                step < 0 or step > self._reset_jump_us):
+            # Back near zero: behind, or (after 35.8 minutes up, half the wrap) a leap
+            # forward that no wrap makes.
+            return self._suspect(device_time_us, arrival_ns, 'boot')
         if step <= 0 or (period_ns is not None and step * 1000 < 0.5 * period_ns):
             # Behind the last believed sample, or too soon after it (no sample follows
             # another within half a period).
@@ -230,6 +233,8 @@ class DeviceClockMapper:
 
     def suspect(self, arrival_ns: int, device_time_us: int) -> int:
         """Stamp a sample known to be out of line (see stamp_burst) by sequence; return it."""
+        if self._last_raw is None:
+            return self.stamp(arrival_ns, device_time_us)  # nothing yet to be out of line with
         return self._suspect(device_time_us, arrival_ns, 'ahead')
 
     def _take_back(self) -> None:
@@ -266,13 +271,17 @@ class DeviceClockMapper:
     def _suspect(self, raw: int, arrival_ns: int, kind: str) -> int:
         self.suspects += 1
         self._run.append((raw, arrival_ns, kind))
+        del self._run[:-SUSPECT_RUN]   # only the newest can make a run
         needed = BOOT_RUN if kind == 'boot' else SUSPECT_RUN
         if len(self._run) >= needed and self._run_agrees(self._run[-needed:],
                                                           self._period_ns or 0):
             return self._adopt_run(self._run[-needed:])
-        # Stamped by sequence: a regular stream's sample one period after the one before.
+        # Stamped by sequence: a regular stream's sample one period after the one before,
+        # unless the stream stopped for longer than a reset jump (a reboot, a long gap): then
+        # on arrival, not seconds before it.
         stamp = arrival_ns - self._latency_ns
-        if self._period_ns is not None and self._last_stamp_ns is not None:
+        if (self._period_ns is not None and self._last_stamp_ns is not None
+                and stamp - self._last_stamp_ns <= self._reset_jump_us * 1000):
             stamp = min(self._last_stamp_ns + self._period_ns, stamp)
         self.last_device_us, self.last_kind = None, 'suspect'
         return self._said(raw, stamp)

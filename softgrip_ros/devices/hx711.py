@@ -195,6 +195,7 @@ class LoadCellDecoder:
 
     def decode(self, frames: list[protocol.Frame], arrival_ns: int) -> list[tuple[int, int]]:
         """Return (stamp ns, count) for this channel in ``frames``."""
+        out: list[tuple[int, int]] = []
         counts, times = [], []
         for frame in frames:
             message = frame.message
@@ -207,6 +208,11 @@ class LoadCellDecoder:
             else:
                 self.stats.note(message)
                 if self._boot.rebooted(message) and isinstance(self.clock, DeviceClockMapper):
+                    # What came before the boot is stamped on the old clock, then it restarts.
+                    out += zip(stamp_burst(self.clock, arrival_ns, times, self._period_ns),
+                               counts)
+                    counts, times = [], []
                     self.clock.reset()
-        self.stats.samples += len(counts)
-        return list(zip(stamp_burst(self.clock, arrival_ns, times, self._period_ns), counts))
+        out += zip(stamp_burst(self.clock, arrival_ns, times, self._period_ns), counts)
+        self.stats.samples += len(out)
+        return out

@@ -344,6 +344,7 @@ class ImuFrameDecoder:
 
     def decode(self, frames: Sequence[protocol.Frame], arrival_ns: int) -> list[StampedSample]:
         """Return the samples among ``frames`` (which arrived at ``arrival_ns``), stamped."""
+        out: list[StampedSample] = []
         samples, times = [], []
         for frame in frames:
             message = frame.message
@@ -354,7 +355,15 @@ class ImuFrameDecoder:
             else:
                 self.stats.note(message)
                 if self._boot.rebooted(message) and isinstance(self.clock, DeviceClockMapper):
+                    # What came before the boot is stamped on the old clock, then it restarts.
+                    out += self._stamped(arrival_ns, times, samples)
+                    samples, times = [], []
                     self.clock.reset()
-        self.stats.samples += len(samples)
+        out += self._stamped(arrival_ns, times, samples)
+        self.stats.samples += len(out)
+        return out
+
+    def _stamped(self, arrival_ns: int, times: list[int | None],
+                 samples: list[ImuSample]) -> list[StampedSample]:
         return [StampedSample(stamp, sample) for stamp, sample
                 in zip(stamp_burst(self.clock, arrival_ns, times, self._period_ns), samples)]

@@ -342,7 +342,8 @@ class _SequenceTracker:
             return True
         step = (seq - self.last) % SEQ_MODULO
         behind = step == 0 or step >= SEQ_MODULO // 2
-        if behind and (booted or device_time_us < BOOT_WINDOW_US <= self._last_time):
+        back = device_time_us < self._last_time
+        if behind and back and (booted or device_time_us < BOOT_WINDOW_US <= self._last_time):
             # A number behind, from a board that says it has just booted (its BOOT heartbeat,
             # or its clock back in its first second): a reboot before its count passed the
             # replay window, not a replay. Followed from here.

@@ -323,9 +323,10 @@ class ForceControllerNode(Node):
 
     def _on_setpoint(self, msg: Float64) -> None:
         # A non-finite setpoint is taken as it is: it trips the loop (and is reported) on the
-        # step it wakes now, not at the next tick. A finite one beyond the output limits is
-        # clamped to them, said, and written to the parameter too, so that `param get
-        # setpoint` names the setpoint in force whichever way it came.
+        # step it wakes now, not at the next tick, and the parameter keeps the last finite
+        # one. A finite one beyond the output limits is clamped to them, said, and written to
+        # the parameter too, so that `param get setpoint` names the setpoint in force
+        # whichever way it came.
         wanted = msg.data
         setpoint = (wanted if not math.isfinite(wanted)
                     else min(max(wanted, self._p['min_output']), self._p['max_output']))
@@ -352,13 +353,21 @@ class ForceControllerNode(Node):
             self.get_logger().error('e-stop: motor command zero until released and re-enabled')
 
     def _estop_mismatch(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
-        # A volatile publisher fails only this latched subscription's durability; the loop's
-        # volatile tap takes its e-stops. Anything else reaches neither.
+        # A volatile publisher fails only this latched subscription's durability, and the
+        # loop's volatile tap takes its e-stops. Which policy the middleware names when
+        # several fail is its own choice, so the publishers themselves are asked: a
+        # best-effort one reaches neither subscription.
+        topic = self._p['estop_topic']
+        unreachable = [i for i in self.get_publishers_info_by_topic(topic)
+                       if i.qos_profile.reliability is ReliabilityPolicy.BEST_EFFORT]
         policy = QoSPolicyKind(info.last_policy_kind)
-        if policy is not QoSPolicyKind.DURABILITY:
+        if unreachable or policy not in (QoSPolicyKind.DURABILITY, QoSPolicyKind.INVALID):
+            names = ', '.join(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                              for i in unreachable) or 'a publisher'
             self.get_logger().error(
-                f'an e-stop publisher on {self._p["estop_topic"]} cannot reach this controller '
-                f'({policy.name.lower()} incompatible): publish it reliable')
+                f'e-stop publisher {names} on {topic} cannot reach this controller '
+                f'({"best effort" if unreachable else policy.name.lower()}): publish it '
+                'reliable')
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response
                    ) -> SetBool.Response:

@@ -202,3 +202,16 @@ def test_a_run_of_times_that_agree_is_believed_after_a_few_samples():
     errors = stream(mapper, bad)
     assert mapper.resets == 1
     assert np.abs(errors[1200 + SUSPECT_RUN + 400:]).max() <= 12.5
+
+
+def test_a_reboot_after_half_the_wrap_is_still_a_reboot():
+    # After 35.8 minutes up, a reboot's step to near zero is shorter forward than back: it
+    # must not pass for a leap ahead.
+    mapper = DeviceClockMapper(period_s=0.0125)
+    host, start_us = 10**12, 3_000_000_000
+    for k in range(400):
+        mapper.stamp(host + k * 12_500_000, start_us + k * 12_500)
+    later = host + 400 * 12_500_000 + 2 * 10**9
+    for k in range(3):
+        mapper.stamp(later + k * 12_500_000, 1_000 + k * 12_500)
+    assert mapper.resets == 1
