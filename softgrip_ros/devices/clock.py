@@ -157,6 +157,8 @@ class DeviceClockMapper:
         self._recent: dict[int, int] = {}   # raw device time -> stamp, for replays
         self._run: list[tuple[int, int, str]] = []   # suspects in a row: (raw, arrival, kind)
         self._undo: tuple | None = None   # the state before the last believed sample
+        self._gap = 0            # samples since the last believed one
+        self._last_places = 1    # samples from the believed one before it to the last one
         # Device-time steps between consecutive believed samples: the period the device really
         # keeps (a configured rate can be wrong), once there are enough of them.
         self._steps: deque[int] = deque(maxlen=PERIOD_STEPS)
@@ -192,6 +194,7 @@ class DeviceClockMapper:
         if not 0 <= device_time_us < TIME_MODULO:
             raise ConfigError(f'device time must be a uint32, got {device_time_us!r}')
         self.took_back = False
+        self._gap += 1
         if self._last_raw is None:
             return self._believe(self._begin(device_time_us, arrival_ns), device_time_us,
                                  arrival_ns)
@@ -200,12 +203,10 @@ class DeviceClockMapper:
             self.last_device_us, self.last_kind = None, 'replay'
             return self._recent[device_time_us]  # a replay: what was said of it the first time
         period_ns = self._period_ns
-        if step < 0 and self._undo is not None and self._undo[0] is not None \
-                and period_ns is not None \
-                and signed_step(device_time_us, self._undo[0]) * 1000 >= 1.5 * period_ns:
-            # Behind the last sample, yet at least a period after the one before: the last
-            # one's time was the bad one (ahead, in a burst that came late enough to hide
-            # it). The envelope forgets it; its stamp has gone out.
+        if step < 0 and self._last_was_bad(device_time_us):
+            # Behind the last sample, yet after the one before it, and fitting its place
+            # there better than the last one did: the last one's time was the bad one (ahead,
+            # in a burst that came late enough to hide it). The fit forgets it.
             self._take_back()
             step = signed_step(device_time_us, self._last_raw)
         device_us = self._last_device_us + step
@@ -235,11 +236,31 @@ class DeviceClockMapper:
         """Stamp a sample known to be out of line (see stamp_burst) by sequence; return it."""
         if self._last_raw is None:
             return self.stamp(arrival_ns, device_time_us)  # nothing yet to be out of line with
+        self.took_back = False
+        self._gap += 1
         return self._suspect(device_time_us, arrival_ns, 'ahead')
+
+    def _last_was_bad(self, raw: int) -> bool:
+        # Places: samples since the believed one before the last (the last took _last_places
+        # of them, and _gap more have come since, this one included). A sample's step from
+        # there should be a period a place; whichever misses that by more is the bad one.
+        if self._undo is None or self._undo[0] is None or self._period_ns is None:
+            return False
+        before = self._undo[0]
+        step = signed_step(raw, before)
+        if step <= 0:
+            return False
+        period_us = self._period_ns / 1000.0
+        places = self._last_places + self._gap
+        last_miss = abs(signed_step(self._last_raw, before) - self._last_places * period_us)
+        return abs(step - places * period_us) < last_miss
 
     def _take_back(self) -> None:
         (self._last_raw, self._last_device_us, self._bucket_index, self._bucket,
-         self._bucket_count, self._points, self._offset_s, self._drift) = self._undo
+         self._bucket_count, self._points, self._offset_s, self._drift,
+         places) = self._undo
+        self._gap += self._last_places   # the taken-back sample is one more since the one before
+        self._last_places = places
         self._undo = None
         self.suspects += 1
         self.took_back = True
@@ -252,7 +273,8 @@ class DeviceClockMapper:
         self._run.clear()
         self._undo = (self._last_raw, self._last_device_us, self._bucket_index,
                       list(self._bucket), self._bucket_count, self._points.copy(),
-                      self._offset_s, self._drift)
+                      self._offset_s, self._drift, self._last_places)
+        self._last_places, self._gap = self._gap, 0
         self._last_raw, self._last_device_us = raw, device_us
         self._observe(device_us, arrival_ns)
         # No sample was taken after it arrived: a fit extrapolated past its points (a drift
