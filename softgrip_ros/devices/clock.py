@@ -29,10 +29,10 @@ import time
 
 import numpy as np
 
-from softgrip_ros.devices.protocol import BOOT_WINDOW_US
+# Device time wraps at TIME_MODULO (about 71.6 minutes of microseconds).
+from softgrip_ros.devices.protocol import BOOT_WINDOW_US, TIME_MODULO
 from softgrip_ros.errors import ConfigError
 
-TIME_MODULO = 1 << 32  # device time wraps here (about 71.6 minutes of microseconds)
 #: A microcontroller's clock is off by less than this: a crystal by 20-100 ppm, the ceramic
 #: resonator of an Arduino Uno or Pro Mini by up to about 0.5 %. A fitted drift beyond it is
 #: host jitter (a loaded machine at start-up), not the device's clock: a line through two
