@@ -181,6 +181,17 @@ def closed_form_diagonal(psi: StiffnessCoefficients, patch: PatchStiffness) -> F
     ])
 
 
+
+def concentric_diagonal(kx: float, ky: float, kz: float, psi: float) -> tuple[float, ...]:
+    """Return the concentric layout's K_c diagonal: Kx, Ky, Kz, psi Kz, psi Kz, psi (Kx + Ky).
+
+    ``psi`` is the layout's psi_rx = psi_ry, (n + 1) S / (4 pi n)
+    (:func:`stiffness_coefficients_closed_form`). The live grasp stiffness
+    (model/rig.py, on every grasp-force update) is built from this, in plain floats; tests hold
+    it to :func:`closed_form_diagonal` and to the screw sum :func:`patch_contact_stiffness`.
+    """
+    return (kx, ky, kz, psi * kz, psi * kz, psi * (kx + ky))
+
 REFERENCE_PER_AREA = (REFERENCE_KX_PER_AREA, REFERENCE_KY_PER_AREA, REFERENCE_KZ_PER_AREA)
 
 

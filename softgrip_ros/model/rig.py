@@ -32,6 +32,7 @@ from softgrip_ros.model.contact import (
     PatchStiffness,
     check_layout,
     check_positive,
+    concentric_diagonal,
     reference_patch,
 )
 from softgrip_ros.model.grasp import ContactFrame, FloatArray, GraspStiffness, force_wrench
@@ -83,8 +84,9 @@ class GraspModel:
     """Grasp stiffness as an explicit, cheap function of the grasp force.
 
     Every contact uses the concentric layout, whose contact stiffness has the closed form
-    diag(Kx, Ky, Kz, psi Kz, psi Kz, psi (Kx + Ky)) (held against S diag(k) S^T by tests), so a
-    new grasp force costs a Hertz evaluation per contact and one small tensor contraction.
+    :func:`~softgrip_ros.model.contact.concentric_diagonal` (held against S diag(k) S^T by
+    tests), so a new grasp force costs a Hertz evaluation per contact and one small tensor
+    contraction.
     """
 
     def __init__(self, fingertips: tuple[FingertipSpec, ...], m: int, n: int,
@@ -208,9 +210,7 @@ class GraspModel:
             else:
                 kx = ky = eight_g_star * radius
                 kz = two_e_star * radius
-            psi = psi_per_area * area
-            # psi_rx = psi_ry on concentric circles: twist is psi_rx Kx + psi_ry Ky.
-            diagonal += (kx, ky, kz, psi * kz, psi * kz, psi * (kx + ky))
+            diagonal += concentric_diagonal(kx, ky, kz, psi_per_area * area)
         diagonals = np.array(diagonal)
         matrix = (diagonals @ self._outer).reshape(6, 6)
         count = len(self._tip_constants)

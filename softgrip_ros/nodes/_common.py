@@ -362,7 +362,7 @@ class Collection:
     """One request's samples, gathered by a reader thread; ``done`` is set when complete.
 
     ``collector`` has ``add(*sample) -> bool`` (True once it has enough), as the calibrators
-    in trials/calibration.py and devices/hx711.py do. ``superseded``: a newer request took
+    in devices/calibration.py and devices/hx711.py do. ``superseded``: a newer request took
     over before this one completed.
     """
 

@@ -44,6 +44,7 @@ from softgrip_ros.control.force_pd import ForceLoop, LoopState, PdLaw, PdSetting
 from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
+from softgrip_ros.devices.ports import resolve_port
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
@@ -56,7 +57,6 @@ from softgrip_ros.nodes._common import (
     run_node,
     spin_until,
 )
-from softgrip_ros.sim.pty import resolve_port
 
 AXES = ('x', 'y', 'z')
 PD_KEYS = ('kp', 'kd', 'ki', 'feed_forward', 'derivative_cutoff', 'min_output', 'max_output',

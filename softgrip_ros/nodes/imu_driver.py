@@ -33,13 +33,21 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from softgrip_ros import conversions
-from softgrip_ros.control.orientation import FilterGains, OrientationFilter
 from softgrip_ros.control.realtime import PRIORITY_RANGE
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.calibration import (
+    ACCEL_MODES,
+    ImuCalibration,
+    StillCalibrator,
+    load_calibration,
+    save_calibration,
+)
 from softgrip_ros.devices.clock import epoch_offset_ns
 from softgrip_ros.devices.frozen import FrozenDetector
-from softgrip_ros.devices.imu import ImuConfig, ImuFrameDecoder, Mpu6050, StampedSample
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
+from softgrip_ros.devices.mpu6050 import ImuConfig, ImuFrameDecoder, Mpu6050, StampedSample
+from softgrip_ros.devices.orientation_estimator import FilterGains, OrientationFilter
+from softgrip_ros.devices.ports import resolve_port
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import I2CDevice, SerialPort, SMBusDevice
 from softgrip_ros.errors import ConfigError, DeviceError
@@ -52,14 +60,6 @@ from softgrip_ros.nodes._common import (
     DiagnosticsGate,
     SampleHandover,
     run_node,
-)
-from softgrip_ros.sim.pty import resolve_port
-from softgrip_ros.trials.calibration import (
-    ACCEL_MODES,
-    ImuCalibration,
-    StillCalibrator,
-    load_calibration,
-    save_calibration,
 )
 
 TRANSPORTS = ('i2c', 'serial', 'sim')

@@ -30,6 +30,12 @@ from std_srvs.srv import Trigger
 from softgrip_ros import conversions
 from softgrip_ros.control.realtime import PRIORITY_RANGE
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.calibration import (
+    LoadCellCalibration,
+    load_load_cell_calibration,
+    now_iso,
+    save_calibration,
+)
 from softgrip_ros.devices.clock import epoch_offset_ns
 from softgrip_ros.devices.frozen import FrozenDetector
 from softgrip_ros.devices.hx711 import (
@@ -41,6 +47,7 @@ from softgrip_ros.devices.hx711 import (
     span_scale,
 )
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
+from softgrip_ros.devices.ports import resolve_port
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
@@ -53,13 +60,6 @@ from softgrip_ros.nodes._common import (
     DiagnosticsGate,
     SampleHandover,
     run_node,
-)
-from softgrip_ros.sim.pty import resolve_port
-from softgrip_ros.trials.calibration import (
-    LoadCellCalibration,
-    load_load_cell_calibration,
-    now_iso,
-    save_calibration,
 )
 
 AXES = ('x', 'y', 'z')

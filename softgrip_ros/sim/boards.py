@@ -25,7 +25,7 @@ import struct
 
 import numpy as np
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.devices import protocol
 from softgrip_ros.errors import ConfigError, DeviceError
 from softgrip_ros.sim.mpu6050 import Mpu6050Emulator

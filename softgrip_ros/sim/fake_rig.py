@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from softgrip_ros.devices.ports import default_run_dir
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.grasp import FloatArray
 from softgrip_ros.model.rig import RigDescription, YamlReader
@@ -28,7 +29,7 @@ from softgrip_ros.sim.boards import Hx711Channel, ImuBoard, LoadCellBoard, Motor
 from softgrip_ros.sim.mpu6050 import Mpu6050Emulator
 from softgrip_ros.sim.params import MOTOR_KEYS, physics_params
 from softgrip_ros.sim.physics import GRAVITY, Measurements, RigPhysics
-from softgrip_ros.sim.pty import PtyPort, RunDirLock, default_run_dir
+from softgrip_ros.sim.pty import PtyPort, RunDirLock
 
 #: The load cells, each behind its own board and port: (port name, rig.yaml load_cells key).
 LOAD_CELLS = (('load_cell_grasp', 'grasp'), ('load_cell_push', 'push'))

@@ -21,7 +21,7 @@ import struct
 
 import numpy as np
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.errors import DeviceError
 
 _DATA = struct.Struct('>7h')

@@ -12,7 +12,6 @@ import errno
 import fcntl
 import os
 from pathlib import Path
-import tempfile
 import tty
 
 from softgrip_ros.errors import ConfigError
@@ -38,29 +37,6 @@ class RunDirLock:
         """Let the directory go."""
         if not self._handle.closed:
             self._handle.close()
-
-
-def default_run_dir() -> Path:
-    """Return $XDG_RUNTIME_DIR/softgrip_ros, else <system temp>/softgrip_ros-<uid>."""
-    runtime = os.environ.get('XDG_RUNTIME_DIR')
-    if runtime and Path(runtime).is_dir():
-        return Path(runtime) / 'softgrip_ros'
-    return Path(tempfile.gettempdir()) / f'softgrip_ros-{os.getuid()}'
-
-
-#: A port value of ``fake_rig:<name>`` means the fake rig's port <name> in its default run dir.
-FAKE_RIG_PREFIX = 'fake_rig:'
-
-
-def resolve_port(value: str) -> str:
-    """Return a device path: ``fake_rig:<name>`` resolved, anything else as given."""
-    if value.startswith(FAKE_RIG_PREFIX):
-        name = value[len(FAKE_RIG_PREFIX):]
-        if not name or '/' in name:
-            raise ConfigError(f'{value!r}: after {FAKE_RIG_PREFIX} comes a port name such as '
-                              'imu or load_cell_grasp')
-        return str(default_run_dir() / name)
-    return value
 
 
 class PtyPort:

@@ -18,7 +18,7 @@ import tempfile
 
 import numpy as np
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.model.rig import RigDescription

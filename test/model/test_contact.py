@@ -125,6 +125,17 @@ def test_closed_form_equals_the_screw_sum_for_the_concentric_layout(m, n, area, 
     assert np.allclose(screw, closed, rtol=1e-9, atol=1e-12 * scale)
 
 
+
+@settings(max_examples=60)
+@given(m=st.integers(3, 10), n=st.integers(1, 10), area=st.floats(1e-7, 1e-3),
+       kx=stiffness, ky=stiffness, kz=stiffness)
+def test_the_live_diagonal_is_the_screw_sum_of_the_concentric_layout(m, n, area, kx, ky, kz):
+    # concentric_diagonal is what model/rig.py builds the live grasp stiffness from.
+    psi = contact.stiffness_coefficients_closed_form(n, area).psi_rx
+    live = np.diag(contact.concentric_diagonal(kx, ky, kz, psi))
+    screw = contact.patch_contact_stiffness(m, n, area, contact.PatchStiffness(kx, ky, kz))
+    assert np.allclose(live, screw, rtol=1e-9, atol=1e-12 * max(kx, ky, kz, 1.0))
+
 points_strategy = st.integers(1, 30).flatmap(lambda count: st.tuples(
     st.lists(st.tuples(*[st.floats(-0.02, 0.02)] * 3), min_size=count, max_size=count),
     st.lists(st.tuples(*[stiffness] * 3), min_size=count, max_size=count)))

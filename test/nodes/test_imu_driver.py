@@ -19,13 +19,13 @@ from spun import Spun
 from std_msgs.msg import String
 from waiting import wait_for
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
+from softgrip_ros.devices.calibration import load_calibration
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.nodes.imu_driver import ImuDriverNode
 from softgrip_ros.sim.fake_rig import FakeRig
 from softgrip_ros.sim.imu_bus import SimulatedImuBus
-from softgrip_ros.trials.calibration import load_calibration
 
 RIG = Path(__file__).resolve().parents[2] / 'config/rig.yaml'
 G = 9.80665

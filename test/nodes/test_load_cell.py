@@ -18,12 +18,12 @@ from std_srvs.srv import Trigger
 from waiting import wait_for
 
 from softgrip_ros.devices import protocol
+from softgrip_ros.devices.calibration import load_load_cell_calibration
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.nodes.load_cell import LoadCellNode
 from softgrip_ros.sim.fake_rig import FakeRig
-from softgrip_ros.trials.calibration import load_load_cell_calibration
 
 RIG = Path(__file__).resolve().parents[2] / 'config/rig.yaml'
 DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)

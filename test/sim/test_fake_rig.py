@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import DeviceError

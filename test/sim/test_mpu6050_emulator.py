@@ -9,7 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.errors import DeviceError
 from softgrip_ros.sim.mpu6050 import Mpu6050Emulator
 

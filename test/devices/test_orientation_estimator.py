@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from softgrip_ros.control.orientation import FilterGains, OrientationFilter
+from softgrip_ros.devices.orientation_estimator import FilterGains, OrientationFilter
 from softgrip_ros.errors import ConfigError
 
 G = 9.80665

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softgrip_ros.errors import ConfigError
-from softgrip_ros.trials.calibration import (
+from softgrip_ros.devices.calibration import (
     ImuCalibration,
     StillCalibrator,
     load_calibration,
     save_calibration,
 )
+from softgrip_ros.errors import ConfigError
 
 G = 9.80665
 

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from softgrip_ros.devices import mpu6050 as reg
+from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.devices import protocol
-from softgrip_ros.devices.imu import (
+from softgrip_ros.devices.mpu6050 import (
     ImuConfig,
     ImuFrameDecoder,
     Mpu6050,
