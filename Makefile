@@ -6,7 +6,7 @@ VENV := .venv
 STAMP := $(VENV)/.softgrip-installed
 BIN := $(VENV)/bin
 
-.PHONY: all venv demo test lint pytest bench soak fuzz build clean
+.PHONY: all venv demo test lint pytest unit system bench soak fuzz build clean
 MINUTES ?= 30
 STREAMS ?= 100000
 EXAMPLES ?= 2000
@@ -29,12 +29,21 @@ pytest: $(STAMP)
 
 test: lint pytest
 
+# A developer's loop, `make test` split in two by the `system` marker (rules in test/conftest.py).
+# unit: no ROS graph, no child process, no browser, under a minute; a unit test that starts one
+# fails. system: the node and whole-suite tests (the same as `pytest -m system`).
+unit: $(STAMP)
+	$(BIN)/python -m pytest -m "not system"
+
+system: $(STAMP)
+	$(BIN)/python -m pytest -m system
+
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
 
 # Not part of `make test`: trials in a loop with random faults, then what grew (MINUTES=30).
 soak: $(STAMP)
-	$(BIN)/python bench/soak.py --minutes $(MINUTES)
+	$(BIN)/python bench/soak/soak.py --minutes $(MINUTES)
 
 # Not part of `make test`, which runs fewer: the clock mapper over STREAMS random device
 # streams, and EXAMPLES broken files, bags and argument lists per command-line property test.

@@ -10,7 +10,7 @@ windows (goal <= 0.25).
 
 Baseline, the same run: the same suite with, instead, a bare rclpy node that subscribes to the
 same streams with ordinary callbacks and an executor (what a dashboard's subscriber costs
-without the take-the-newest design), bench/dashboard_child.py.
+without the take-the-newest design), bench/children/dashboard_child.py.
 """
 
 from __future__ import annotations
@@ -33,10 +33,9 @@ from table import Row
 from softgrip_ros.trials.suite import FakeSuite
 
 TARGET_RATIO = 0.25
-CHILD = str(Path(__file__).with_name('dashboard_child.py'))
+CHILD = common.child('dashboard_child.py')
 NODES = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
          'grasp_force_controller', 'push_force_controller', 'stiffness_estimator')
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'test'))
 
 
 class StreamReader(threading.Thread):
@@ -77,12 +76,11 @@ def open_page(url: str, profile: Path):
 
     if not (shutil.which('chromium') and shutil.which('chromedriver')):
         return None
-    from browser import FLAGS
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     options = webdriver.ChromeOptions()
-    for flag in (*FLAGS, f'--user-data-dir={profile}'):
+    for flag in (*common.CHROMIUM_FLAGS, f'--user-data-dir={profile}'):
         options.add_argument(flag)
     browser = webdriver.Chrome(service=Service(shutil.which('chromedriver')), options=options)
     browser.get(url)

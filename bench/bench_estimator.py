@@ -13,7 +13,6 @@ pose; this process takes receipt time less stamp for both. Goal: the estimator's
 
 from __future__ import annotations
 
-from pathlib import Path
 import subprocess
 import sys
 import time
@@ -30,7 +29,7 @@ from table import Row
 
 TARGET_UPDATE_P99_US = 50.0
 TARGET_LATENCY_P99_MS = 3.0
-CHILD = str(Path(__file__).with_name('estimator_child.py'))
+CHILD = common.child('estimator_child.py')
 
 
 def percentiles(values: list[float]) -> dict:

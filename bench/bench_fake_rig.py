@@ -7,7 +7,7 @@ Two figures, as the fake-rig issue asks:
   through the ptys to a host that reads them and keeps both motors pressing (target >= 5x);
 * real time: the share of one core the rig takes while paced to the wall clock, per 1 kHz of
   simulated IMU output (target < 10 %), with a host in another process reading every port and
-  commanding both motors at 500 Hz (bench/fake_rig_host.py), and without one.
+  commanding both motors at 500 Hz (bench/children/fake_rig_host.py), and without one.
 
 Both are ratios to real time measured in the same run; percentiles over repetitions.
 """
@@ -34,9 +34,9 @@ TARGET_CORE_PER_KHZ = 0.10
 
 
 def start_host(rig: FakeRig, seconds: float) -> subprocess.Popen:
-    """Start bench/fake_rig_host.py on the rig's ports for ``seconds`` of wall time."""
+    """Start bench/children/fake_rig_host.py on the rig's ports for ``seconds`` of wall time."""
     return subprocess.Popen(
-        [sys.executable, str(Path(__file__).with_name('fake_rig_host.py')),
+        [sys.executable, common.child('fake_rig_host.py'),
          str(rig.run_dir), str(seconds)], stdout=subprocess.DEVNULL)
 
 

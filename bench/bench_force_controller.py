@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 import subprocess
 import sys
 
@@ -21,7 +20,7 @@ from table import Row
 
 TARGET_JITTER_MS = 0.5
 TARGET_LATENCY_MS = 1.0
-CHILD = str(Path(__file__).with_name('force_controller_child.py'))
+CHILD = common.child('force_controller_child.py')
 
 
 def child(mode: str, seconds: float, env: dict[str, str]) -> subprocess.Popen:

@@ -1,7 +1,8 @@
 """Benchmark of the IMU driver at 1 kHz on the simulated MPU6050, against a bare rclpy publisher.
 
-Each side runs in its own process (bench/imu_child.py) for the same time, alternately, in the
-same run; this process subscribes to imu/data_raw over Fast DDS as a user would. Reported:
+Each side runs in its own process (bench/children/imu_child.py) for the same time,
+alternately, in the same run; this process subscribes to imu/data_raw over Fast DDS as a user
+would. Reported:
 
 * samples published / samples the chip produced (goal >= 99.5 %);
 * the stamp error of each received sample against the time the chip took it (matched by the
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 import subprocess
 import sys
 import threading
@@ -53,7 +53,7 @@ def run_child(mode: str, seconds: float, env: dict[str, str]) -> tuple[dict, lis
     spinner.start()
     try:
         result = subprocess.run(
-            [sys.executable, str(Path(__file__).with_name('imu_child.py')), mode, str(seconds)],
+            [sys.executable, common.child('imu_child.py'), mode, str(seconds)],
             env=env, capture_output=True, text=True, timeout=seconds + 60)
     finally:
         executor.shutdown()

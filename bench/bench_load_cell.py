@@ -1,8 +1,9 @@
 """Benchmark of the load_cell node: sample-to-subscriber latency beside a bare publisher's.
 
 The fake rig runs in one process (ports served every 1 ms, as USB polls); the load_cell node
-reads the grasp cell in a second; a bare publisher (bench/load_cell_child.py: read, parse,
-stamp from the device clock, publish) reads the push cell in a third, at the same 80 samples/s.
+reads the grasp cell in a second; a bare publisher (bench/children/load_cell_child.py: read,
+parse, stamp from the device clock, publish) reads the push cell in a third, at the same 80
+samples/s.
 This process subscribes to both over Fast DDS and takes, for every message, its receipt time
 less its stamp: the time from the HX711's conversion to a subscriber in another process. Both
 see the same emulated link, so the difference is what the node adds (goal: p99 within 2 ms of
@@ -24,7 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from table import Row
 
 TARGET_EXTRA_P99_MS = 2.0
-CHILD = str(Path(__file__).with_name('load_cell_child.py'))
+CHILD = common.child('load_cell_child.py')
 
 
 def run(seconds: float) -> dict:

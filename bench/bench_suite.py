@@ -2,9 +2,9 @@
 
 Two phases in one run, one after the other, each measured from this process:
 
-* bare: bare-rclpy twins of the nodes (suite_bare_child.py), one process each, publishing the
-  same topics at the same rates with nothing behind them, and a raw subscriber of everything
-  standing in for the recorder: what ROS alone costs at the suite's rates;
+* bare: bare-rclpy twins of the nodes (bench/children/suite_bare_child.py), one process each,
+  publishing the same topics at the same rates with nothing behind them, and a raw subscriber
+  of everything standing in for the recorder: what ROS alone costs at the suite's rates;
 * ours: the paper's section 4.1 trial exactly as `make demo` runs it (`softgrip trial run 4.1
   --fake`): the fake rig, the IMU driver at 1 kHz, two load-cell readers at 80 Hz, two force
   controllers at 500 Hz and the estimator, each its own process, and the trial runner recording
@@ -50,7 +50,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from std_msgs.msg import String
 from table import Row
 
-CHILD = str(Path(__file__).with_name('suite_bare_child.py'))
+CHILD = common.child('suite_bare_child.py')
 TWINS = ('recorder', 'stiffness_estimator', 'grasp_force_controller', 'push_force_controller',
          'grasp_load_cell', 'push_load_cell', 'imu_driver')
 RUNNER = 'trial_runner'   # the `softgrip trial run` process: the runner and the recorder

@@ -1,4 +1,8 @@
-"""What every benchmark here shares: the command line, the JSON file, the yes/no verdict."""
+"""What every benchmark here shares: the command line, the JSON file, the yes/no verdict.
+
+The processes a benchmark starts (its bare baselines, the fake rig's host) are in
+bench/children/, found through :func:`child`; the soak, which is no benchmark, is bench/soak/.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +15,24 @@ import time
 
 CLOCK_TICK = os.sysconf('SC_CLK_TCK')
 PAGE_KB = os.sysconf('SC_PAGE_SIZE') // 1024
+CHILDREN = Path(__file__).resolve().parent / 'children'
+#: Headless Chromium as the dashboard benchmark starts it. As root in a container, and on a
+#: machine with no internet: no sandbox (it needs user namespaces), no GPU, and none of
+#: Chromium's own background connections, which such a network refuses many at a time. The
+#: page test starts it the same way (test/support/browser.py); test/test_bench.py holds the two
+#: equal, so a flag one of them needs is never missing from the other.
+CHROMIUM_FLAGS = ('--headless=new', '--no-sandbox', '--disable-gpu', '--disable-quic',
+                  '--no-first-run', '--disable-background-networking',
+                  '--disable-component-update', '--disable-sync', '--disable-dev-shm-usage',
+                  '--window-size=1400,1250')
+
+
+def child(name: str) -> str:
+    """Return the path of the child process script ``name`` in bench/children/."""
+    path = CHILDREN / name
+    if not path.is_file():
+        raise FileNotFoundError(f'no child process {name} in {CHILDREN}')
+    return str(path)
 
 
 def parser(description: str) -> argparse.ArgumentParser:

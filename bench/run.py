@@ -3,7 +3,7 @@
 Each benchmark prints its own lines as it goes and writes its JSON to bench/results/; the
 table at the end (metric, our value, the baseline measured in the same run, the ratio, the goal,
 met or by how much not) is also written, with the machine it ran on, to bench/results.json and,
-as Markdown for the README, to bench/results.md.
+as Markdown for docs/BENCH.md, to bench/results.md.
 
 ``--only suite,model`` runs some of them (the table then has only their rows);
 ``--markdown`` prints the table of the last run's bench/results.json and runs nothing.
@@ -82,7 +82,7 @@ def machine_line(m: dict) -> str:
 
 
 def markdown(report: dict) -> str:
-    """Return the README's section body for a report."""
+    """Return docs/BENCH.md's section body for a report."""
     rows = [table.from_dict(d) for d in report['rows']]
     met = sum(r.met is True for r in rows)
     judged = sum(r.met is not None for r in rows)

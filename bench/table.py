@@ -128,14 +128,14 @@ def text_table(rows: list[Row]) -> str:
 
 
 def markdown_table(rows: list[Row]) -> str:
-    """Return the rows as a Markdown table (for the README)."""
+    """Return the rows as a Markdown table (for docs/BENCH.md)."""
     lines = ['| ' + ' | '.join(HEADINGS) + ' |', '|' + '---|' * len(HEADINGS)]
     lines += ['| ' + ' | '.join(c.replace('|', '/') for c in cells(r)) + ' |' for r in rows]
     return '\n'.join(lines)
 
 
 def from_dict(d: dict) -> Row:
-    """Return the row that :meth:`Row.as_dict` wrote (for the README from results.json)."""
+    """Return the row that :meth:`Row.as_dict` wrote (for docs/BENCH.md from results.json)."""
     goal = None if d.get('goal_spec') is None else (d['goal_spec'][0], d['goal_spec'][1])
     # Strict JSON has no NaN: a figure that could not be measured was written as null.
     ours = math.nan if d['ours'] is None else d['ours']

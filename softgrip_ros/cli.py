@@ -233,9 +233,11 @@ NOMINAL_RATES = {
 
 def cmd_trial_run(args: argparse.Namespace) -> int:
     """Run a protocol, record it, and write its report."""
-    from softgrip_ros.nodes.trial_runner import ProgressBar, run_trial
+    # Imported here: the ROS shell loads rclpy, which no other command needs.
+    from softgrip_ros.ros_rig import run_trial
     from softgrip_ros.trials.bag import bag_topics
     from softgrip_ros.trials.report import summary_table, write_report
+    from softgrip_ros.trials.terminal import ProgressBar
 
     if args.out is not None and not args.out.strip():
         raise ConfigError('--out needs a folder, got an empty one')

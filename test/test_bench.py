@@ -1,8 +1,9 @@
-"""bench/: the summary table's arithmetic, and the model benchmark's agreement with the model.
+"""bench/: the table's arithmetic, the model bench against the model, the children it starts.
 
 No timing is asserted here: speed is bench/'s business. What is held is that the table says
 met, not met and by how much correctly, and that a benchmark still measures the model it
-names (the model bench's hand-written baseline must give the model's answer).
+names (the model bench's hand-written baseline must give the model's answer). bench/ is on
+the import path through ``pythonpath`` in setup.cfg, as test/ is.
 """
 
 from __future__ import annotations
@@ -10,15 +11,16 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-import sys
+import re
 
+import common
 import pytest
+import table
+from table import Row
+
+from support import browser
 
 BENCH = Path(__file__).resolve().parents[1] / 'bench'
-sys.path.insert(0, str(BENCH))
-
-import table  # noqa: E402
-from table import Row  # noqa: E402
 
 
 def test_each_goal_kind_judges_its_own_number():
@@ -75,3 +77,16 @@ def test_the_model_benchmark_baseline_agrees_with_the_model_and_gives_its_rows()
     rows = bench_model.rows(results)
     assert [r.issue for r in rows] == [3, 3]
     assert all(math.isfinite(r.ours) and r.ours > 0 and r.baseline > 0 for r in rows)
+
+
+def test_every_child_process_a_benchmark_names_is_in_bench_children():
+    named = {name for path in BENCH.glob('bench_*.py')
+             for name in re.findall(r"common\.child\('([^']+)'\)", path.read_text())}
+    children = {path.name for path in common.CHILDREN.glob('*.py')}
+    assert named and named == children   # none missing, none left behind unused
+    with pytest.raises(FileNotFoundError, match='no child process'):
+        common.child('no_such_child.py')
+
+
+def test_the_dashboard_benchmark_starts_chromium_as_the_page_test_does():
+    assert common.CHROMIUM_FLAGS == browser.FLAGS

@@ -103,6 +103,7 @@ def test_bad_input_is_one_line_without_traceback(capsys, argv, code, fragment):
     assert err.count('\n') == 1 and 'Traceback' not in err
 
 
+@pytest.mark.system   # a child process
 def test_a_rig_whose_preloads_do_not_balance_is_a_one_line_error(tmp_path):
     rig = (ROOT / 'config/rig.yaml').read_text()
     one_tip = tmp_path / 'one_tip.yaml'
@@ -148,3 +149,25 @@ def test_ros_args_are_ignored():
     assert cli.strip_ros_args(['demo', '--ros-args', '-p', 'a:=1', '--', '--config', 'x']) == [
         'demo', '--config', 'x']
     assert cli.strip_ros_args(['--ros-args', '-r', '__ns:=/a']) == []
+
+
+def test_the_trial_runner_executable_is_trial_run(capsys):
+    # `ros2 run softgrip_ros trial_runner ...` goes through this very parser and command.
+    from softgrip_ros.nodes import trial_runner
+
+    for argv in (['--help'], ['no_such_protocol', '--ros-args', '-r', '__ns:=/rig']):
+        expected = run(capsys, 'trial', 'run', *argv)
+        with pytest.raises(SystemExit) as exit_:
+            trial_runner.main(argv)
+        out, err = capsys.readouterr()
+        assert (exit_.value.code, out, err) == expected
+
+
+@pytest.mark.system
+def test_the_ros_shell_does_not_import_the_command_line():
+    # cli imports the ROS shell for `trial run`; the shell importing cli back was a circle.
+    code = 'import sys, softgrip_ros.ros_rig; print("softgrip_ros.cli" in sys.modules)'
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == 'False'

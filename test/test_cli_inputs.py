@@ -14,10 +14,11 @@ import shutil
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 import pytest
-from trial_bags import RIG_TEXT, write_trial_bag
 import yaml
 
 from softgrip_ros import cli
+
+from support.trial_bags import RIG_TEXT, write_trial_bag
 
 GRASP = ['--force', '1', '0', '0', '--at', '0.05', '0.05', '0.05']
 

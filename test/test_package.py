@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import os
 from pathlib import Path
 import re
@@ -10,8 +9,14 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
+import pytest
+
+from support.package import console_scripts
+
 ROOT = Path(__file__).resolve().parent.parent
 CORE_PACKAGES = ('model', 'devices', 'control', 'sim', 'trials', 'dashboard')
+#: Top-level modules of the ROS shell (beside cli.py): they import rclpy, the rest must not.
+SHELL_MODULES = ('ros_rig',)
 
 
 def rosdep_keys() -> set[str]:
@@ -49,19 +54,6 @@ def test_package_xml_is_format_3_ament_python():
     assert root.findtext('license') == 'Apache-2.0'
 
 
-def console_scripts() -> dict[str, str]:
-    tree = ast.parse((ROOT / 'setup.py').read_text())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Dict):
-            for key, value in zip(node.keys, node.values):
-                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
-                    entries = [ast.literal_eval(e) for e in value.elts]
-                    return dict(
-                        (name.strip(), target.strip())
-                        for name, target in (e.split('=') for e in entries))
-    raise AssertionError('setup.py has no console_scripts')
-
-
 def test_every_node_module_has_an_entry_point_and_each_entry_resolves():
     scripts = console_scripts()
     assert scripts['softgrip'] == 'softgrip_ros.cli:main'
@@ -77,11 +69,14 @@ def test_every_node_module_has_an_entry_point_and_each_entry_resolves():
         assert callable(getattr(sys.modules[module], func))
 
 
+@pytest.mark.system   # a child process
 def test_the_core_imports_no_rclpy():
     modules = []
     for package in CORE_PACKAGES + ('',):
         folder = ROOT / 'softgrip_ros' / package
         for path in sorted(folder.glob('*.py')):
+            if not package and path.stem in SHELL_MODULES:
+                continue
             relative = path.relative_to(ROOT).with_suffix('')
             modules.append('.'.join(relative.parts).removesuffix('.__init__'))
     modules += ['softgrip_ros.cli', 'softgrip_ros.resources']
@@ -93,6 +88,7 @@ def test_the_core_imports_no_rclpy():
     assert 'softgrip_ros.model.grasp' in modules
 
 
+@pytest.mark.system   # a child process
 def test_tests_keep_discovery_local_and_claim_a_private_domain():
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     ours = int(os.environ['ROS_DOMAIN_ID'])

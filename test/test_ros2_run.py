@@ -19,7 +19,8 @@ import time
 import pytest
 import rclpy
 import rclpy.executors
-from test_package import console_scripts
+
+from support.package import console_scripts
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent

@@ -18,9 +18,10 @@ import tempfile
 import time
 
 ROOT = Path(__file__).resolve().parent.parent
+# The page test's Chromium set-up, from the tests' helpers (test/support/browser.py).
 sys.path.insert(0, str(ROOT / 'test'))
 
-from browser import chromium  # noqa: E402
+from support.browser import chromium  # noqa: E402
 
 AT = 'recording at F1 = 7 N'
 

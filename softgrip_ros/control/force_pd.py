@@ -21,52 +21,80 @@ setpoint and the slewed output both start from zero, so the motor never jumps to
 setpoint. Checks: a sample at all; not older than ``stale_timeout``; not stamped zero; not
 stamped in the future; finite; ``|measured| <= max_force``; a finite setpoint; no e-stop; a
 finite output. Nothing non-finite ever leaves :meth:`ForceLoop.step`.
+
+The settings' defaults and ranges are written once, in :data:`PD_PARAMETERS` and
+:data:`SAFETY_PARAMETERS`: the node declares them as its parameters, and :class:`PdSettings`
+and :class:`SafetySettings` check their values against them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
 import enum
 import math
+from typing import Any
 
 from softgrip_ros.errors import ConfigError
+from softgrip_ros.parameters import Param, check_values, defaults
 
 #: A sample stamped more than this ahead of the loop's clock is "in the future" (clocks of one
 #: machine agree far better; a bigger lead is a wrong clock or a corrupt stamp).
 FUTURE_TOLERANCE = 0.002  # s
 
+#: The law's settings as the force-controller node declares them (its defaults are what it
+#: ships: config/force_controllers.yaml's grasp controller), and the ranges PdSettings checks.
+PD_PARAMETERS = (
+    Param('kp', 0.5, 'proportional gain, N per N of error', low=0.0, high=1e4),
+    Param('kd', 0.0, 'derivative gain on the measurement, N per N/s', low=0.0, high=1e4),
+    Param('ki', 0.0, 'integral gain, N per N*s (0: off)', low=0.0, high=1e4),
+    Param('feed_forward', 1.0, 'setpoint feed-forward, N per N', low=0.0, high=2.0),
+    Param('derivative_cutoff', 20.0, 'low-pass on the measured derivative, Hz', low=0.1,
+          high=1e4),
+    Param('min_output', -10.0, 'lowest actuator force, N', low=-1e4, high=0.0),
+    Param('max_output', 45.0, 'highest actuator force, N', low=0.0, high=1e4),
+    Param('slew_rate', 2000.0, 'output slew limit, N/s', low=1e-3, high=1e7),
+    Param('setpoint_rate', 150.0, 'setpoint ramp limit, N/s', low=1e-3, high=1e7),
+)
+#: The loop's trip limits, likewise for SafetySettings.
+SAFETY_PARAMETERS = (
+    Param('stale_timeout', 0.05, 'force data older than this: zero and fault, s', low=1e-3,
+          high=10.0),
+    Param('max_force', 50.0, '|measured force| above this: zero and fault, N', low=1e-3,
+          high=1e4),
+)
+_PD = defaults(PD_PARAMETERS)
+_SAFETY = defaults(SAFETY_PARAMETERS)
 
-def _finite(name: str, value: float, low: float = -math.inf, high: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f'{name} must be a finite number, got {value!r}')
-    if not low <= value <= high:
-        raise ConfigError(f'{name} must be in [{low:g}, {high:g}], got {value!r}')
-    return float(value)
+
+def _check(spec: tuple[Param, ...], settings: Any) -> None:
+    """Raise ConfigError, naming the field, for a setting that is no number or out of range."""
+    values: Mapping[str, Any] = {f.name: getattr(settings, f.name) for f in fields(settings)}
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f'{name} must be a number, got {value!r}')
+    check_values(spec, values)
 
 
 @dataclass(frozen=True)
 class PdSettings:
-    """Gains (N per N, N per N/s, N per N*s), filter (Hz) and limits (N, N/s); see the module."""
+    """Gains (N per N, N per N/s, N per N*s), filter (Hz) and limits (N, N/s); see the module.
 
-    kp: float = 0.5
-    kd: float = 0.0
-    ki: float = 0.0
-    feed_forward: float = 1.0
-    derivative_cutoff: float = 20.0
-    min_output: float = -60.0
-    max_output: float = 60.0
-    slew_rate: float = 2000.0
-    setpoint_rate: float = 200.0
+    Its defaults and accepted ranges are those of :data:`PD_PARAMETERS`.
+    """
+
+    kp: float = _PD['kp']
+    kd: float = _PD['kd']
+    ki: float = _PD['ki']
+    feed_forward: float = _PD['feed_forward']
+    derivative_cutoff: float = _PD['derivative_cutoff']
+    min_output: float = _PD['min_output']
+    max_output: float = _PD['max_output']
+    slew_rate: float = _PD['slew_rate']
+    setpoint_rate: float = _PD['setpoint_rate']
 
     def __post_init__(self) -> None:
-        for name in ('kp', 'kd', 'ki'):
-            _finite(name, getattr(self, name), 0.0, 1e4)
-        _finite('feed_forward', self.feed_forward, 0.0, 2.0)
-        _finite('derivative_cutoff', self.derivative_cutoff, 0.1, 1e4)
-        _finite('min_output', self.min_output, -1e4, 0.0)
-        _finite('max_output', self.max_output, 0.0, 1e4)
-        _finite('slew_rate', self.slew_rate, 1e-3, 1e7)
-        _finite('setpoint_rate', self.setpoint_rate, 1e-3, 1e7)
+        _check(PD_PARAMETERS, self)
 
 
 @dataclass(frozen=True)
@@ -148,14 +176,16 @@ class LoopState(enum.Enum):
 
 @dataclass(frozen=True)
 class SafetySettings:
-    """``stale_timeout`` (s) and ``max_force`` (N): beyond either, the loop trips."""
+    """``stale_timeout`` (s) and ``max_force`` (N): beyond either, the loop trips.
 
-    stale_timeout: float = 0.05
-    max_force: float = 50.0
+    Its defaults and accepted ranges are those of :data:`SAFETY_PARAMETERS`.
+    """
+
+    stale_timeout: float = _SAFETY['stale_timeout']
+    max_force: float = _SAFETY['max_force']
 
     def __post_init__(self) -> None:
-        _finite('stale_timeout', self.stale_timeout, 1e-3, 10.0)
-        _finite('max_force', self.max_force, 1e-3, 1e4)
+        _check(SAFETY_PARAMETERS, self)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from softgrip_ros.devices import protocol
 from softgrip_ros.devices.clock import ArrivalClock, DeviceClockMapper, stamp_burst
 from softgrip_ros.devices.transport import SMBUS_BLOCK_MAX, I2CDevice
 from softgrip_ros.errors import ConfigError, DeviceError
+from softgrip_ros.parameters import Param
 
 #: At and above this rate the FIFO is used: single reads would have to poll too often.
 FIFO_MIN_RATE = 200.0
@@ -68,6 +69,20 @@ class StampedSample(NamedTuple):
     sample: ImuSample
 
 
+#: The chip settings as the IMU driver's parameters (softgrip_ros/parameters.py); the driver's
+#: ``rate``, ``dlpf``, ``gyro_range`` and ``accel_range``.
+CHIP_PARAMETERS = (
+    Param('rate', 1000.0, 'sample rate, Hz: the chip makes 1000 / (1 + n) (8000 / (1 + n) '
+          'with dlpf 0)', 4.0, 1000.0, read_only=True),
+    Param('dlpf', 3, 'DLPF_CFG 0..6 (3: 44 Hz accel, 42 Hz gyro)', 0, 6, read_only=True),
+    Param('gyro_range', 250, 'gyro full scale, deg/s: 250, 500, 1000 or 2000', 250, 2000,
+          read_only=True),
+    Param('accel_range', 2, 'accelerometer full scale, g: 2, 4, 8 or 16', 2, 16,
+          read_only=True),
+)
+_CHIP_DEFAULT = {p.name: p.default for p in CHIP_PARAMETERS}
+
+
 @dataclass(frozen=True)
 class ImuConfig:
     """Chip settings: rate (Hz), DLPF_CFG 0..6, gyro range (deg/s), accelerometer range (g).
@@ -75,10 +90,10 @@ class ImuConfig:
     ``fifo`` None picks the FIFO at FIFO_MIN_RATE and above.
     """
 
-    rate: float = 1000.0
-    dlpf: int = 3
-    gyro_range: int = 250
-    accel_range: int = 2
+    rate: float = _CHIP_DEFAULT['rate']
+    dlpf: int = _CHIP_DEFAULT['dlpf']
+    gyro_range: int = _CHIP_DEFAULT['gyro_range']
+    accel_range: int = _CHIP_DEFAULT['accel_range']
     fifo: bool | None = None
     smplrt_div: int = field(init=False)
 

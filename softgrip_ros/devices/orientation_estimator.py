@@ -16,10 +16,21 @@ from dataclasses import dataclass
 import math
 
 from softgrip_ros.errors import ConfigError
+from softgrip_ros.parameters import Param
 
 GRAVITY = 9.80665
 
 Quaternion = tuple[float, float, float, float]  # (x, y, z, w), as geometry_msgs orders it
+
+
+#: The filter's gains as the IMU driver's parameters (softgrip_ros/parameters.py).
+FILTER_PARAMETERS = (
+    Param('filter_gain', 1.0, 'tilt correction towards gravity, 1/s', 0.0, 100.0),
+    Param('filter_bias_gain', 0.05, 'gyro bias learning, 1/s^2', 0.0, 10.0),
+    Param('filter_accel_rejection', 0.1, 'ignore the accelerometer while |a| is off 1 g by '
+          'more than this fraction', 0.0, 1.0),
+)
+_DEFAULT = {p.name: p.default for p in FILTER_PARAMETERS}
 
 
 @dataclass(frozen=True)
@@ -30,9 +41,9 @@ class FilterGains:
     than this fraction (the cube being shaken, not tilted).
     """
 
-    gain: float = 1.0
-    bias_gain: float = 0.05
-    accel_rejection: float = 0.1
+    gain: float = _DEFAULT['filter_gain']
+    bias_gain: float = _DEFAULT['filter_bias_gain']
+    accel_rejection: float = _DEFAULT['filter_accel_rejection']
 
     def __post_init__(self) -> None:
         for name in ('gain', 'bias_gain', 'accel_rejection'):

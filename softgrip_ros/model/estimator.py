@@ -13,13 +13,16 @@ GraspStiffness`; the estimator adds what a live stream needs and the library doe
   each rebuild and an update scales it: the same numbers as the library's (to rounding, which
   the tests hold to 1e-12), in plain floats.
 * A sample that is stale, stamped zero or in the future, or not finite, produces nothing but a
-  counted reason; so does an update whose other inputs are stale, a grasp too light to model,
-  an inference without a reference pose, and one whose observability is poor.
+  counted reason (a :class:`Withheld`: its text, and its kind, :class:`Why`); so does an update
+  whose other inputs are stale, a grasp too light to model, an inference without a reference
+  pose, and one whose observability is poor.
 * The reference pose is captured on request, or automatically once the grasp force has held
   steady for a set time with F1 near zero; a release (or a grasp force moved far from the one
   at capture) arms the automatic capture again.
 
-Imports no rclpy: the node (nodes/stiffness_estimator.py) feeds it floats and stamps.
+Imports no rclpy: the node (nodes/stiffness_estimator.py) feeds it floats and stamps, and
+declares :data:`SETTINGS_PARAMETERS` and :data:`MODEL_PARAMETERS`; model/estimator_health.py
+turns what it withheld into the node's health.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from __future__ import annotations
 from collections import Counter, deque
 from collections.abc import Mapping
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+import enum
+import functools
 import math
 from typing import Any
 
@@ -36,6 +41,7 @@ import numpy as np
 from softgrip_ros.errors import ConfigError, UnobservableError
 from softgrip_ros.model.grasp import FloatArray, GraspStiffness
 from softgrip_ros.model.rig import GraspModel, RigDescription, parse_rig
+from softgrip_ros.parameters import Param, check_values, defaults
 
 #: What each fingertip may have changed at run time, and the contact model's keys likewise.
 FINGERTIP_KEYS = ('diameter', 'thickness', 'youngs_modulus', 'poisson_ratio')
@@ -45,30 +51,119 @@ WRENCH_LABELS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
 DISPLACEMENT_LABELS = ('dx', 'dy', 'dz', 'thx', 'thy', 'thz')
 
 
+#: The estimator's tunables as its node declares them (SI units), and the ranges
+#: EstimatorSettings checks.
+SETTINGS_PARAMETERS = (
+    Param('stale_timeout', 0.2, 'an input older than this (or further apart from the others) '
+          'is not used, s', low=0.005, high=10.0),
+    Param('stiffness_tolerance', 0.5, 'grasp force change that rebuilds K_G, N', low=1e-3,
+          high=100.0),
+    Param('min_grasp', 2.0, 'less grasp force than this is no grasp, N', low=0.01, high=1000.0),
+    Param('max_condition', 1.0e3, 'inference withheld above this noise amplification', low=1.0,
+          high=1e12),
+    Param('auto_reference', True, 'capture the reference pose when the grasp force is steady'),
+    Param('steady_time', 1.0, 'the grasp force holds this long for an automatic capture, s',
+          low=0.05, high=60.0),
+    Param('steady_tolerance', 0.3, 'for an automatic capture the grasp force holds within '
+          'this band either side, N', low=1e-3, high=100.0),
+    Param('reference_max_external', 0.3, 'for an automatic capture |F1| stays below this, N',
+          low=1e-3, high=100.0),
+    Param('reference_rearm', 2.0, 'a grasp force this far from the one at capture captures '
+          'again, N', low=1e-3, high=1000.0),
+)
+_SETTINGS = defaults(SETTINGS_PARAMETERS)
+_NUMBERS = tuple(p.name for p in SETTINGS_PARAMETERS if p.kind == 'number')
+
+#: The rig file's model values as parameters a user may change at run time; their defaults
+#: are the rig file's (these, config/rig.yaml's). The ranges are wide on purpose: the rig's
+#: validator gives the reason for a bad value (:func:`rig_with_overrides`).
+MODEL_PARAMETERS = (
+    Param('fingertips.<name>.diameter', 0.02, 'diameter of the fingertip, m (default: the rig '
+          "file's)", low=-1e12, high=1e12),
+    Param('fingertips.<name>.thickness', 0.01, 'thickness of the fingertip, m (default: the '
+          "rig file's)", low=-1e12, high=1e12),
+    Param('fingertips.<name>.youngs_modulus', 1.0e6, "Young's modulus of the fingertip, Pa "
+          "(default: the rig file's)", low=-1e12, high=1e12),
+    Param('fingertips.<name>.poisson_ratio', 0.5, "Poisson's ratio of the fingertip (default: "
+          "the rig file's)", low=-1e12, high=1e12),
+    Param('contact_model.m', 3, "contact model: springs per circle (default: the rig file's)",
+          low=0, high=1000),
+    Param('contact_model.n', 3, "contact model: concentric circles (default: the rig file's)",
+          low=0, high=1000),
+    Param('contact_model.source', 'material', "contact model: stiffness source (default: the "
+          "rig file's)", choices=('material', 'reference')),
+)
+
+
 @dataclass(frozen=True)
 class EstimatorSettings:
-    """The estimator's tunables (SI units); validated by :meth:`check`."""
+    """The estimator's tunables (SI units); validated by :meth:`check`.
 
-    stale_timeout: float = 0.2          # s: an input older than this is not used
-    stiffness_tolerance: float = 0.5    # N: grasp force change that rebuilds K_G
-    min_grasp: float = 2.0              # N: below this there is no grasp to model
-    max_condition: float = 1.0e3        # inference withheld above this noise amplification
-    auto_reference: bool = True
-    steady_time: float = 1.0            # s the grasp force must hold for an automatic capture
-    steady_tolerance: float = 0.3       # N: half the band it must hold within
-    reference_max_external: float = 0.3  # N: |F1| above this blocks an automatic capture
-    reference_rearm: float = 2.0        # N: a grasp moved this far from capture re-arms it
+    Their defaults and accepted ranges are those of :data:`SETTINGS_PARAMETERS`.
+    """
+
+    stale_timeout: float = _SETTINGS['stale_timeout']
+    stiffness_tolerance: float = _SETTINGS['stiffness_tolerance']
+    min_grasp: float = _SETTINGS['min_grasp']
+    max_condition: float = _SETTINGS['max_condition']
+    auto_reference: bool = _SETTINGS['auto_reference']
+    steady_time: float = _SETTINGS['steady_time']
+    steady_tolerance: float = _SETTINGS['steady_tolerance']
+    reference_max_external: float = _SETTINGS['reference_max_external']
+    reference_rearm: float = _SETTINGS['reference_rearm']
 
     def check(self) -> EstimatorSettings:
         """Return self, or raise ConfigError naming the first bad setting."""
-        for name in ('stale_timeout', 'stiffness_tolerance', 'min_grasp', 'max_condition',
-                     'steady_time', 'steady_tolerance', 'reference_max_external',
-                     'reference_rearm'):
-            value = getattr(self, name)
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in _NUMBERS:
+            value = values[name]
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise ConfigError(f'estimator setting {name} must be a finite number > 0, '
                                   f'got {value!r}')
+        try:
+            check_values(SETTINGS_PARAMETERS, values)
+        except ConfigError as exc:
+            raise ConfigError(f'estimator setting {exc}') from None
         return self
+
+
+class Why(enum.Enum):
+    """Why an update was withheld; the value is how the reason reads."""
+
+    NOT_FINITE = 'not finite'
+    STAMPED_ZERO = 'stamped zero'
+    STALE = 'stale'
+    FUTURE = 'stamped in the future'
+    NONE_RECENT = 'none recent'
+    BELOW_MIN_GRASP = 'below min_grasp'
+    NO_REFERENCE = 'no reference pose'
+    POORLY_OBSERVABLE = 'poorly observable'
+    NO_STIFFNESS = 'no grasp stiffness'
+    MODEL_FAILED = 'the model failed'
+
+
+class Withheld(str):
+    """A reason an update was withheld: its text (``'external force: stale'``), typed.
+
+    The text is what the counts are kept, looked up and shown by; :attr:`subject` (the input,
+    ``inference`` or ``model``) and :attr:`why` are what a decision reads. A failed model's
+    text is its error's (``'model: ...'``).
+    """
+
+    subject: str
+    why: Why
+
+    def __new__(cls, subject: str, why: Why, detail: str = '') -> Withheld:
+        """Return the reason ``subject: why`` (or ``subject: detail``, when given)."""
+        reason = super().__new__(cls, f'{subject}: {detail or why.value}')
+        reason.subject, reason.why = subject, why
+        return reason
+
+
+@functools.cache
+def withheld(subject: str, why: Why) -> Withheld:
+    """Return the reason for ``subject`` and ``why`` (one object each: they recur per sample)."""
+    return Withheld(subject, why)
 
 
 class Prediction:
@@ -180,6 +275,26 @@ def relative_rotvec(reference: tuple[float, float, float, float],
     return [scale * x, scale * y, scale * z]
 
 
+def model_values(rig: RigDescription) -> dict[str, Any]:
+    """Return the rig's model values by parameter name (:data:`MODEL_PARAMETERS`), file order.
+
+    Names are ``fingertips.<name>.<key>`` per fingertip, then ``contact_model.<key>``: the keys
+    :func:`rig_with_overrides` takes.
+    """
+    values: dict[str, Any] = {}
+    for tip, raw in zip(rig.fingertips, rig.raw['fingertips']):
+        tip_values = {'diameter': tip.diameter, 'thickness': tip.geometry.thickness,
+                      'youngs_modulus': raw['youngs_modulus'],
+                      'poisson_ratio': raw['poisson_ratio']}
+        for key in FINGERTIP_KEYS:
+            values[f'fingertips.{tip.name}.{key}'] = float(tip_values[key])
+    values.update({'contact_model.m': rig.m, 'contact_model.n': rig.n,
+                   'contact_model.source': rig.source})
+    assert set(CONTACT_MODEL_KEYS) == {n.split('.')[1] for n in values
+                                       if n.startswith('contact_model.')}
+    return values
+
+
 def rig_with_overrides(rig: RigDescription, overrides: Mapping[str, Any],
                        source: str = 'parameters',
                        grasp_force: float | None = None) -> RigDescription:
@@ -212,6 +327,61 @@ def rig_with_overrides(rig: RigDescription, overrides: Mapping[str, Any],
     except UnobservableError as exc:
         raise ConfigError(f'{source}: {exc}') from None
     return new
+
+
+class EstimatorParameters:
+    """The estimator's run-time parameter values, and whether a change to them fits.
+
+    A change to the settings is checked as :class:`EstimatorSettings` checks them; one to the
+    model values (:data:`MODEL_PARAMETERS`) as the rig file they override is checked
+    (:func:`rig_with_overrides`), also at the grasp force in use. :meth:`update` follows each
+    change the node's parameters took.
+    """
+
+    def __init__(self, base_rig: RigDescription, source: str, settings: Mapping[str, Any],
+                 model: Mapping[str, Any]) -> None:
+        self.base_rig = base_rig
+        self.source = source
+        self.settings_values = {name: settings[name] for name in _SETTINGS}
+        self.model_values = dict(model)
+
+    def settings(self, changes: Mapping[str, Any] | None = None) -> EstimatorSettings:
+        """Return the settings, with ``changes``; ConfigError for a bad one."""
+        return EstimatorSettings(**{**self.settings_values, **(changes or {})}).check()
+
+    def rig(self, grasp_force: float | None = None,
+            changes: Mapping[str, Any] | None = None) -> RigDescription:
+        """Return the rig the model values make, with ``changes``; ConfigError if refused."""
+        return rig_with_overrides(self.base_rig, {**self.model_values, **(changes or {})},
+                                  self.source, grasp_force)
+
+    def refusal(self, changes: Mapping[str, Any], grasp_force: float | None) -> str:
+        """Return why ``changes`` (parameter values by name) cannot be taken, or ''.
+
+        Names that are neither settings nor model values are not judged here.
+        """
+        model = {k: v for k, v in changes.items() if k in self.model_values}
+        settings = {k: v for k, v in changes.items() if k in self.settings_values}
+        try:
+            if model:
+                self.rig(grasp_force, model)
+            if settings:
+                self.settings(settings)
+        except ConfigError as exc:
+            return str(exc)
+        return ''
+
+    def update(self, changes: Mapping[str, Any]) -> tuple[bool, bool]:
+        """Take changed values; return whether (the settings, the model values) changed."""
+        settings_changed = model_changed = False
+        for name, value in changes.items():
+            if name in self.settings_values:
+                self.settings_values[name] = value
+                settings_changed = True
+            elif name in self.model_values:
+                self.model_values[name] = value
+                model_changed = True
+        return settings_changed, model_changed
 
 
 def build(model: GraspModel, rig: RigDescription, grasp_force: float,
@@ -268,8 +438,8 @@ class StiffnessEstimator:
         self._inverse_builds: dict[tuple[float, int], Build] = {}
         self._inferred = 0.0
         self.builds = 0
-        self.withheld: Counter[str] = Counter()
-        self.last_withheld = ''
+        self.withheld: Counter[Withheld] = Counter()
+        self.last_withheld: Withheld | str = ''
         self.grasp: tuple[int, float] | None = None
         self.external: tuple[int, float] | None = None
         self.orientation: tuple[int, tuple[float, float, float, float]] | None = None
@@ -281,25 +451,30 @@ class StiffnessEstimator:
         self._window: deque[tuple[int, float]] = deque()
         self.prediction: Prediction | None = None
 
+    @property
+    def grasp_in_use(self) -> float | None:
+        """Return the grasp force (N) K_G is built at, or None before a build."""
+        return None if self.build is None else self.build.grasp_force
+
     # Inputs ------------------------------------------------------------------------------------
 
-    def _withhold(self, reason: str) -> None:
+    def _withhold(self, reason: Withheld) -> None:
         self.withheld[reason] += 1
         self.last_withheld = reason
 
     def _sample_ok(self, what: str, stamp_ns: int, now_ns: int, finite: bool) -> bool:
         if not finite:
-            self._withhold(f'{what}: not finite')
+            self._withhold(withheld(what, Why.NOT_FINITE))
             return False
         if stamp_ns <= 0:
-            self._withhold(f'{what}: stamped zero')
+            self._withhold(withheld(what, Why.STAMPED_ZERO))
             return False
         limit = int(self.settings.stale_timeout * 1e9)
         if now_ns - stamp_ns > limit:
-            self._withhold(f'{what}: stale')
+            self._withhold(withheld(what, Why.STALE))
             return False
         if stamp_ns - now_ns > limit:
-            self._withhold(f'{what}: stamped in the future')
+            self._withhold(withheld(what, Why.FUTURE))
             return False
         return True
 
@@ -340,7 +515,7 @@ class StiffnessEstimator:
             self.build = build(self.model, self.rig, grasp_force, external_force)
         except (UnobservableError, ConfigError) as exc:
             self.build = None
-            self._withhold(f'model: {exc}')
+            self._withhold(Withheld('model', Why.MODEL_FAILED, str(exc)))
             return False
         self.builds += 1
         return True
@@ -407,13 +582,13 @@ class StiffnessEstimator:
 
     def _usable_grasp(self, stamp_ns: int) -> Build | None:
         if not self._fresh(self.grasp, stamp_ns):
-            self._withhold('grasp force: none recent')
+            self._withhold(withheld('grasp force', Why.NONE_RECENT))
             return None
         if self.grasp[1] < self.settings.min_grasp:
-            self._withhold('grasp force: below min_grasp')
+            self._withhold(withheld('grasp force', Why.BELOW_MIN_GRASP))
             return None
         if self.build is None:
-            self._withhold('model: no grasp stiffness')
+            self._withhold(withheld('model', Why.NO_STIFFNESS))
             return None
         return self.build
 
@@ -430,14 +605,14 @@ class StiffnessEstimator:
             return None
         self.orientation = (stamp_ns, quaternion)
         if self.reference is None:
-            self._withhold('inference: no reference pose')
+            self._withhold(withheld('inference', Why.NO_REFERENCE))
             return None
         grasp = self._usable_grasp(stamp_ns)
         if grasp is None:
             return None
         grasp = self._inverse_build(grasp)
         if grasp.condition > self.settings.max_condition:
-            self._withhold('inference: poorly observable')
+            self._withhold(withheld('inference', Why.POORLY_OBSERVABLE))
             return None
         theta = relative_rotvec(self.reference, quaternion)
         t0, t1, t2 = theta

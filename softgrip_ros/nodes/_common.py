@@ -1,9 +1,7 @@
-"""What every node module shares: parameters with one-line errors, main(), sample handover.
+"""What every node module shares: main() with its stop signals and bounded teardown, executors.
 
-rclpy refuses an out-of-range or mistyped override by raising from ``declare_parameter``; left
-alone that is a traceback for a user's typo in a params file. :class:`Declarer` turns it into a
-:class:`~softgrip_ros.errors.ConfigError` naming the node and the parameter, and accepts a
-whole number where a float is declared (``rate: 500`` in YAML), as users expect.
+Parameters are declared by nodes/_parameters.py from each node's spec; sensor nodes share
+nodes/_sensor.py; samples for a calibration are handed over by devices/handover.py.
 """
 
 from __future__ import annotations
@@ -17,17 +15,15 @@ import threading
 import time
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from softgrip_ros.control.realtime import freeze_startup_objects, use_fifo_priority_for_process
-from softgrip_ros.errors import ConfigError, SoftgripError
+from softgrip_ros.errors import SoftgripError
 
 #: Latched: the last value, reliably, also to subscribers that join later (calibrations, faults,
 #: the grasp stiffness, trial metadata).
@@ -248,69 +244,6 @@ def teardown_guard(bound_s: float = TEARDOWN_BOUND_S) -> Iterator[None]:
             faulthandler.cancel_dump_traceback_later()
 
 
-class Declarer:
-    """Declares a node's parameters; see the module docstring."""
-
-    def __init__(self, node: Node) -> None:
-        self._node = node
-
-    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
-        node = self._node
-        overrides = node._parameter_overrides  # rclpy keeps them here until declared
-        given = overrides.get(name)
-        if (isinstance(default, float) and given is not None
-                and given.type_ == Parameter.Type.INTEGER):
-            overrides[name] = Parameter(name, value=float(given.value))
-        try:
-            return node.declare_parameter(name, default, descriptor).value
-        except ParameterException as exc:
-            raise ConfigError(f'{node.get_name()}: {exc}') from None
-
-    def string(self, name: str, default: str, description: str, *,
-               read_only: bool = False, choices: tuple[str, ...] | None = None) -> str:
-        """Declare a string parameter, optionally one of ``choices``."""
-        if choices:
-            description = f'{description} ({" | ".join(choices)})'
-        value = self._declare(name, default, ParameterDescriptor(
-            description=description, read_only=read_only))
-        if choices and value not in choices:
-            raise ConfigError(f'{self._node.get_name()}: parameter {name} must be one of '
-                              f'{", ".join(choices)}; got {value!r}')
-        return value
-
-    def boolean(self, name: str, default: bool, description: str, *,
-                read_only: bool = False) -> bool:
-        """Declare a bool parameter."""
-        return self._declare(name, default, ParameterDescriptor(
-            description=description, read_only=read_only))
-
-    def number(self, name: str, default: float, description: str, low: float, high: float,
-               *, read_only: bool = False) -> float:
-        """Declare a float parameter in [low, high] (rclpy also refuses NaN there)."""
-        return self._declare(name, float(default), ParameterDescriptor(
-            description=description, read_only=read_only, floating_point_range=[
-                FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]))
-
-    def integer(self, name: str, default: int, description: str, low: int, high: int,
-                *, read_only: bool = False) -> int:
-        """Declare an integer parameter in [low, high]."""
-        return self._declare(name, int(default), ParameterDescriptor(
-            description=description, read_only=read_only, integer_range=[
-                IntegerRange(from_value=int(low), to_value=int(high), step=1)]))
-
-    def strings(self, name: str, default: list[str], description: str, *,
-                read_only: bool = False) -> list[str]:
-        """Declare a string-array parameter."""
-        return list(self._declare(name, list(default), ParameterDescriptor(
-            description=description, read_only=read_only)))
-
-    def integers(self, name: str, default: list[int], description: str, *,
-                 read_only: bool = False) -> list[int]:
-        """Declare an integer-array parameter."""
-        return list(self._declare(name, list(default), ParameterDescriptor(
-            description=description, read_only=read_only)))
-
-
 #: How often a node looks at its own health (s); it publishes /diagnostics once a second, and
 #: at once when a level changes (DiagnosticsGate).
 DIAGNOSTICS_CHECK = 0.2
@@ -353,78 +286,3 @@ class DiagnosticsGate:
         self._last, self._sent = levels, now
         return True
 
-
-#: A service refuses a collection (a calibration, a tare) that would wait longer than this.
-MAX_COLLECTION_WAIT = 120.0  # s
-
-
-class Collection:
-    """One request's samples, gathered by a reader thread; ``done`` is set when complete.
-
-    ``collector`` has ``add(*sample) -> bool`` (True once it has enough), as the calibrators
-    in devices/calibration.py and devices/hx711.py do. ``superseded``: a newer request took
-    over before this one completed.
-    """
-
-    def __init__(self, collector: Any) -> None:
-        self.collector = collector
-        self.done = threading.Event()
-        self.superseded = False
-
-    def wait(self, timeout: float, alive: Callable[[], bool]) -> bool:
-        """Wait up to ``timeout`` s for completion, giving up as soon as ``alive()`` is false.
-
-        In slices, so that a shutdown (SIGINT while a service waits here) is not held up.
-        """
-        deadline = time.monotonic() + timeout
-        while alive():
-            left = deadline - time.monotonic()
-            if left <= 0.0:
-                return False
-            if self.done.wait(min(left, 0.1)):
-                return True
-        return False
-
-
-class SampleHandover:
-    """Hands samples from a node's reader thread to the one request waiting for them.
-
-    A service begins a collection and waits on it; the reader offers every sample. Only the
-    current collection gets samples: a request that timed out (cancelled) or was superseded
-    by a newer one is left alone, so one request's samples never complete another's.
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._current: Collection | None = None
-
-    @property
-    def active(self) -> bool:
-        """Return whether a collection is under way."""
-        return self._current is not None
-
-    def begin(self, collector: Any) -> Collection:
-        """Start collecting into ``collector``; a collection under way is superseded."""
-        collection = Collection(collector)
-        with self._lock:
-            previous, self._current = self._current, collection
-        if previous is not None:
-            previous.superseded = True
-            previous.done.set()  # its waiter finds it superseded and says so
-        return collection
-
-    def offer(self, *sample: Any) -> None:
-        """Give one sample to the current collection (called by the reader thread)."""
-        collection = self._current
-        if collection is None or not collection.collector.add(*sample):
-            return
-        with self._lock:
-            if self._current is collection:
-                self._current = None
-        collection.done.set()
-
-    def cancel(self, collection: Collection) -> None:
-        """Stop collecting for ``collection`` (its waiter gave up)."""
-        with self._lock:
-            if self._current is collection:
-                self._current = None

@@ -48,7 +48,9 @@ from softgrip_ros.dashboard.board import Board, describe_event
 from softgrip_ros.dashboard.server import DashboardServer
 from softgrip_ros.errors import ConfigError, SoftgripError
 from softgrip_ros.model.rig import load_rig
-from softgrip_ros.nodes._common import LATCHED, Declarer, run_node
+from softgrip_ros.nodes._common import LATCHED, run_node
+from softgrip_ros.nodes._parameters import Declarer
+from softgrip_ros.parameters import Param
 from softgrip_ros.resources import config_file
 
 NEWEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -70,6 +72,24 @@ def _degrees(vector: Any) -> tuple[float, float, float]:
     return math.degrees(vector.x), math.degrees(vector.y), math.degrees(vector.z)
 
 
+_FIXED = {'read_only': True}
+PARAMETERS = (
+    Param('host', '127.0.0.1', 'address to serve on; off loopback a token is required',
+          **_FIXED),
+    Param('port', 8080, 'TCP port (0: any free port)', 0, 65535, **_FIXED),
+    Param('token', '', 'access token off loopback (empty: one is generated)', **_FIXED),
+    Param('rate', 25.0, 'frames per second sent to the page', 1.0, 60.0, **_FIXED),
+    Param('window', 30.0, 's of frames kept for a page that opens late', 1.0, 600.0, **_FIXED),
+    Param('stale', 0.5, 's of silence after which a series shows a gap', 0.05, 10.0, **_FIXED),
+    Param('estop_topic', '/softgrip/estop', 'the e-stop topic the force controllers listen to',
+          **_FIXED),
+    Param('controllers', ['grasp_force_controller', 'push_force_controller'],
+          'force controllers whose ~/enable the page toggles', **_FIXED),
+    Param('rig_file', '', 'rig description (for the direction of F1); empty: the installed '
+          'config/rig.yaml', **_FIXED),
+)
+
+
 class DashboardNode(Node):
     """Feeds the dashboard's board from the suite's topics and runs its controls."""
 
@@ -80,25 +100,11 @@ class DashboardNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('dashboard', **kwargs)
-        d = Declarer(self)
-        fixed = {'read_only': True}
-        host = d.string('host', '127.0.0.1', 'address to serve on; off loopback a token is '
-                        'required', **fixed)
-        port = d.integer('port', 8080, 'TCP port (0: any free port)', 0, 65535, **fixed)
-        token = d.string('token', '', 'access token off loopback (empty: one is generated)',
-                         **fixed)
-        rate = d.number('rate', 25.0, 'frames per second sent to the page', 1.0, 60.0, **fixed)
-        window = d.number('window', 30.0, 's of frames kept for a page that opens late', 1.0,
-                          600.0, **fixed)
-        stale = d.number('stale', 0.5, 's of silence after which a series shows a gap', 0.05,
-                         10.0, **fixed)
-        self.estop_topic = d.string('estop_topic', '/softgrip/estop', 'the e-stop topic the '
-                                    'force controllers listen to', **fixed)
-        self.controllers = tuple(d.strings(
-            'controllers', ['grasp_force_controller', 'push_force_controller'],
-            'force controllers whose ~/enable the page toggles', **fixed))
-        rig_file = d.string('rig_file', '', 'rig description (for the direction of F1); '
-                            'empty: the installed config/rig.yaml', **fixed)
+        p = Declarer(self).declare_all(PARAMETERS)
+        host, port, token, rig_file = p['host'], p['port'], p['token'], p['rig_file']
+        rate, window, stale = p['rate'], p['window'], p['stale']
+        self.estop_topic = p['estop_topic']
+        self.controllers = tuple(p['controllers'])
         self.board = Board(window=window, rate=rate, stale=stale)
         try:
             # What a user's mistake can fail, before anything else exists: never half built.

@@ -15,9 +15,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
     SetParametersResult,
 )
 from rclpy.node import Node
@@ -28,15 +25,38 @@ from std_srvs.srv import Trigger
 from softgrip_ros import conversions
 from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
 from softgrip_ros.devices import protocol
-from softgrip_ros.errors import SoftgripError
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.nodes._common import run_node, unless_shut_down
+from softgrip_ros.nodes._parameters import Declarer
+from softgrip_ros.parameters import Param
 from softgrip_ros.resources import config_file
 from softgrip_ros.sim.fake_rig import LOAD_CELLS, MOTORS, PORT_NAMES, FakeRig
 
 #: Faults that are states, set and cleared by parameter: fault.<name>.
 STATE_FAULTS = (*(f'{port}_unplugged' for port in PORT_NAMES), 'imu_stuck',
                 *(f'{port}_{kind}' for port, _ in LOAD_CELLS for kind in ('stuck', 'saturated')))
+
+
+_FIXED = {'read_only': True}
+PARAMETERS = (
+    Param('rig_file', '', 'rig description (empty: the installed config/rig.yaml)', **_FIXED),
+    Param('run_dir', '', 'folder of the emulated serial ports (empty: $XDG_RUNTIME_DIR/'
+          'softgrip_ros, else the temp dir)', **_FIXED),
+    Param('seed', 0, 'seed of every noise source; the same seed, the same rig', 0, 2 ** 31 - 1,
+          **_FIXED),
+    Param('load_cell_protocol', 'binary', 'what the load-cell ports speak',
+          choices=protocol.PROTOCOLS, **_FIXED),
+    Param('truth_rate', 100.0, 'ground-truth publishing rate, Hz', 1.0, 500.0, **_FIXED),
+    Param('wake_period', 0.004, 'how often the emulated devices exchange bytes with their '
+          'ports, s (as a USB host polls)', 0.0005, 0.02, **_FIXED),
+    Param('device_priority', 0, 'SCHED_FIFO priority of the emulated boards (the whole '
+          'process under ros2 run) where permitted, as a real board keeps its own time '
+          '(0: normal scheduling)', 0, PRIORITY_RANGE[1], **_FIXED),
+    Param('frame_id', 'rig', 'frame of the ground truth: the cube at rest, z up', **_FIXED),
+    Param('fault.<fault>', False, "fault injection, one for each of the ports' unplugged, "
+          "stuck and saturated states (see the fake rig's doc)"),
+)
+
 
 
 class FakeRigNode(Node):
@@ -96,39 +116,12 @@ class FakeRigNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _declare_parameters(self) -> None:
-        fixed = {'read_only': True}
-        self.declare_parameter('rig_file', '', ParameterDescriptor(
-            description='rig description (empty: the installed config/rig.yaml)', **fixed))
-        self.declare_parameter('run_dir', '', ParameterDescriptor(
-            description='folder of the emulated serial ports (empty: $XDG_RUNTIME_DIR/'
-                        'softgrip_ros, else the temp dir)', **fixed))
-        self.declare_parameter('seed', 0, ParameterDescriptor(
-            description='seed of every noise source; the same seed, the same rig',
-            integer_range=[IntegerRange(from_value=0, to_value=2 ** 31 - 1, step=1)], **fixed))
-        self.declare_parameter('load_cell_protocol', 'binary', ParameterDescriptor(
-            description='what the load-cell port speaks: binary or ascii', **fixed))
-        self.declare_parameter('truth_rate', 100.0, ParameterDescriptor(
-            description='ground-truth publishing rate, Hz', floating_point_range=[
-                FloatingPointRange(from_value=1.0, to_value=500.0, step=0.0)], **fixed))
-        self.declare_parameter('wake_period', 0.004, ParameterDescriptor(
-            description='how often the emulated devices exchange bytes with their ports, s '
-                        '(as a USB host polls)', floating_point_range=[
-                FloatingPointRange(from_value=0.0005, to_value=0.02, step=0.0)], **fixed))
-        self.declare_parameter('device_priority', 0, ParameterDescriptor(
-            description='SCHED_FIFO priority of the emulated boards (the whole process under '
-                        'ros2 run) where permitted, as a real board keeps its own time '
-                        '(0: normal scheduling)',
-            integer_range=[IntegerRange(from_value=0, to_value=PRIORITY_RANGE[1], step=1)],
-            **fixed))
-        self.declare_parameter('frame_id', 'rig', ParameterDescriptor(
-            description='frame of the ground truth: the cube at rest, z up', **fixed))
+        d = Declarer(self)
+        d.declare_all(PARAMETERS)
+        template = next(p for p in PARAMETERS if p.is_template)
         for name in STATE_FAULTS:
-            self.declare_parameter(f'fault.{name}', False, ParameterDescriptor(
-                description=f'fault injection: {name.replace("_", " ")}'))
-        protocol_name = self.get_parameter('load_cell_protocol').value
-        if protocol_name not in protocol.PROTOCOLS:
-            raise SoftgripError(f'load_cell_protocol must be one of {protocol.PROTOCOLS}, got '
-                                f'{protocol_name!r}')
+            d.boolean(f'fault.{name}', template.default,
+                      f'fault injection: {name.replace("_", " ")}')
 
     # Parameters and services -------------------------------------------------------------------
 

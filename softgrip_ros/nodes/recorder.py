@@ -24,6 +24,8 @@ from typing import Any
 import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from softgrip_ros.nodes._parameters import Declarer
+from softgrip_ros.parameters import Param
 from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
 
 #: Not recorded: parameter churn of every node says nothing about a trial.
@@ -45,6 +47,13 @@ def message_class(type_name: str) -> Any:
     except (ValueError, ImportError, AttributeError):
         return None
 
+
+#: The `recorder` executable's parameters (the class takes its bag writer from its caller).
+PARAMETERS = (
+    Param('output', '', 'the bag folder to write (required)', read_only=True),
+    Param('segment_seconds', 2.0, 's of messages per MCAP segment of the bag', 0.1, 3600.0,
+          read_only=True),
+)
 
 class TopicRecorder:
     """Records the graph's topics into a :class:`BagWriter`; see the module docstring."""
@@ -185,9 +194,15 @@ def main(args: list[str] | None = None) -> None:
     context = rclpy.Context()
     rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     params = rclpy.create_node('softgrip_recorder_params', context=context)
-    output = params.declare_parameter('output', '').value
-    segment = params.declare_parameter('segment_seconds', 2.0).value
-    params.destroy_node()
+    try:
+        values = Declarer(params).declare_all(PARAMETERS)
+    except SoftgripError as exc:
+        print(f'recorder: error: {exc}', file=sys.stderr)
+        rclpy.try_shutdown(context=context)
+        raise SystemExit(1) from None
+    finally:
+        params.destroy_node()
+    output, segment = values['output'], values['segment_seconds']
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())

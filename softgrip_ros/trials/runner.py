@@ -1,9 +1,9 @@
 """The trial runner's logic: a protocol's steps against a rig, with no ROS in it.
 
-:class:`TrialRunner` walks :meth:`Protocol.plan` against a :class:`Rig` (the ROS shell in
-``nodes/trial_runner.py`` implements it over topics and services; tests implement it in
-memory). Every step is announced as a trial event; the report later cuts the bag into holds by
-these events alone, so a report can be rebuilt from the bag.
+:class:`TrialRunner` walks :meth:`Protocol.plan` against a :class:`Rig` (the ROS shell's
+:class:`~softgrip_ros.ros_rig.RosRig` implements it over topics and services; tests implement
+it in memory). Every step is announced as a trial event; the report later cuts the bag into
+holds by these events alone, so a report can be rebuilt from the bag.
 
 Safety: whatever ends a configuration (done, a fault, an error, Ctrl-C), both setpoints go to
 zero and both controllers are disabled before anything else happens. A controller that trips
@@ -26,6 +26,9 @@ from softgrip_ros.trials.protocol import Configuration, Protocol, Step
 GRASP, PUSH = 'grasp', 'push'
 #: How often the runner looks at the rig while it waits (s).
 POLL = 0.05
+#: Attempts per configuration: on the fake rig at a 2-core machine's margin a controller now
+#: and then trips on a late sample (docs/TRIALS.md); on the real rig a trip wants a person.
+ATTEMPTS = {'fake': 5, 'rig': 2}
 
 
 class TrialError(SoftgripError):
@@ -34,6 +37,14 @@ class TrialError(SoftgripError):
 
 class TrippedError(Exception):
     """A controller faulted during a configuration; the runner may try it again."""
+
+
+class TrialInterrupted(KeyboardInterrupt):
+    """Ctrl-C, SIGINT or SIGTERM ended the trial; ``unsafe`` lists what could not be made safe."""
+
+    def __init__(self, unsafe: list[str]) -> None:
+        super().__init__('interrupted')
+        self.unsafe = unsafe
 
 
 class Rig(Interface):

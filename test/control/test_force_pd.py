@@ -171,3 +171,42 @@ def test_limits_narrowed_while_running_hold_at_once():
     now += T
     # Not at the (now tiny) slew rate: the new limit holds on the very next step.
     assert law.step(45.0, 45.0, now, now).output == 5.0
+
+
+# One spec for the node and the core (control/force_pd.py PD_PARAMETERS, SAFETY_PARAMETERS) ---
+
+def shipped_grasp_controller() -> dict:
+    import yaml
+
+    from softgrip_ros.resources import config_file
+    raw = yaml.safe_load(config_file('force_controllers.yaml').read_text())
+    return raw['/**/grasp_force_controller']['ros__parameters']
+
+
+def test_the_settings_defaults_are_the_specs_and_what_the_node_ships():
+    from softgrip_ros.control.force_pd import PD_PARAMETERS, SAFETY_PARAMETERS
+
+    shipped = shipped_grasp_controller()
+    for made, spec in ((PdSettings(), PD_PARAMETERS), (SafetySettings(), SAFETY_PARAMETERS)):
+        for param in spec:
+            assert getattr(made, param.name) == param.default
+    # The grasp controller's params file holds the node's defaults, all but stale_timeout:
+    # 0.1 s there, for the whole suite on two cores (docs/FORCE_CONTROL.md), 0.05 s in the code.
+    for param in (*PD_PARAMETERS, *SAFETY_PARAMETERS):
+        if param.name != 'stale_timeout':
+            assert shipped[param.name] == param.default, param.name
+    assert (shipped['stale_timeout'], SafetySettings().stale_timeout) == (0.1, 0.05)
+
+
+def test_the_settings_accept_exactly_the_specs_ranges():
+    from softgrip_ros.control.force_pd import PD_PARAMETERS, SAFETY_PARAMETERS
+
+    for cls, spec in ((PdSettings, PD_PARAMETERS), (SafetySettings, SAFETY_PARAMETERS)):
+        for param in spec:
+            cls(**{param.name: param.low})
+            cls(**{param.name: param.high})
+            for beyond in (param.low - 1.0, param.high + 1.0, math.nan, math.inf):
+                with pytest.raises(ConfigError, match=param.name):
+                    cls(**{param.name: beyond})
+            with pytest.raises(ConfigError, match=f'{param.name} must be a number'):
+                cls(**{param.name: True})

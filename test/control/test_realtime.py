@@ -80,6 +80,7 @@ print(repr(answer), sorted(policies), after[0], kept)
 """
 
 
+@pytest.mark.system   # a child process
 @pytest.mark.parametrize('priority', [0, 12])
 def test_the_whole_process_runs_fifo_threads_started_before_and_after(priority):
     import ast
@@ -97,6 +98,7 @@ def test_the_whole_process_runs_fifo_threads_started_before_and_after(priority):
     assert out[3] == ('0' if priority == 0 or answer else str(priority + 5)), out
 
 
+@pytest.mark.system   # a child process
 def test_freezing_leaves_what_was_built_out_of_later_collections():
     import subprocess
     import sys

@@ -10,10 +10,11 @@ from __future__ import annotations
 from itertools import groupby
 import os
 
-from clock_streams import make_stream
 import numpy as np
 
 from softgrip_ros.devices.clock import DeviceClockMapper, stamp_burst
+
+from support.clock_streams import make_stream
 
 STREAMS = int(os.environ.get('SOFTGRIP_CLOCK_STREAMS', '300'))
 #: Periods a published corrupt time may be off: one that lands where a genuine sample could

@@ -9,13 +9,14 @@ import pty
 import time
 
 import pytest
-from waiting import wait_for
 
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.protocol import BinaryParser, Heartbeat, LoadCellRaw, encode
 from softgrip_ros.devices.reader import StreamReader
 from softgrip_ros.devices.transport import SerialPort, SMBusDevice
 from softgrip_ros.errors import ConfigError, DeviceError
+
+from support.waiting import wait_for
 
 
 def point(link: Path, target: str) -> None:

@@ -20,7 +20,7 @@ TABLE2 = [0.318, 0.238, 0.212, 0.199, 0.191, 0.185, 0.181, 0.179]
 
 
 def printed(exact: float, cell: float) -> bool:
-    """Whether a three-decimal cell is the exact value, rounded or truncated (MODEL-NOTES)."""
+    """Whether a three-decimal cell is the exact value, rounded or truncated (docs/MODEL.md)."""
     return math.floor(1000 * exact + 1e-9) / 1000 == cell or round(exact, 3) == cell
 
 

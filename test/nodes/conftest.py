@@ -1,4 +1,4 @@
-"""What the node tests share: a ROS context of their own (the probe helper is in spun.py)."""
+"""What the node tests share: a ROS context of their own (the probe helper is support/spun.py)."""
 
 from __future__ import annotations
 

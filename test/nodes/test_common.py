@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from softgrip_ros.devices.handover import SampleHandover
 from softgrip_ros.devices.hx711 import SteadyCollector
-from softgrip_ros.nodes._common import DiagnosticsGate, SampleHandover
+from softgrip_ros.nodes._common import DiagnosticsGate
 
 
 def test_samples_go_to_the_current_collection_only():

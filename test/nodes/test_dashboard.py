@@ -21,19 +21,20 @@ import urllib.error
 import urllib.request
 import xml.etree.ElementTree as ET
 
-from browser import chromium, page_errors
 import pytest
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64
-from suite_watch import SHORT, MotorWatch, softgrip
-from waiting import wait_for
 import yaml
 
 from softgrip_ros.dashboard.board import CHARTS
 from softgrip_ros.nodes._common import LATCHED
 from softgrip_ros.trials.bag import read_bag, typestore
 from softgrip_ros.trials.suite import FakeSuite
+
+from support.browser import chromium, page_errors
+from support.suite_watch import SHORT, MotorWatch, softgrip
+from support.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 NODES = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',

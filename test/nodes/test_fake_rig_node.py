@@ -12,12 +12,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
-from waiting import wait_for
 
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.nodes.fake_rig import FakeRigNode
+
+from support.waiting import wait_for
 
 
 @pytest.fixture

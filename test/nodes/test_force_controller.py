@@ -22,16 +22,17 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from spun import Spun, enable
 from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool
-from waiting import wait_for
 
 from softgrip_ros import conversions
 from softgrip_ros.devices import protocol
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.nodes.force_controller import ForceControllerNode
 from softgrip_ros.sim.pty import PtyPort
+
+from support.spun import Spun, enable
+from support.waiting import wait_for
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

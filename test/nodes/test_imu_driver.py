@@ -15,9 +15,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, Temperature
-from spun import Spun
 from std_msgs.msg import String
-from waiting import wait_for
 
 from softgrip_ros.devices import mpu6050_registers as reg
 from softgrip_ros.devices.calibration import load_calibration
@@ -26,6 +24,9 @@ from softgrip_ros.model.rig import load_rig
 from softgrip_ros.nodes.imu_driver import ImuDriverNode
 from softgrip_ros.sim.fake_rig import FakeRig
 from softgrip_ros.sim.imu_bus import SimulatedImuBus
+
+from support.spun import Spun
+from support.waiting import wait_for
 
 RIG = Path(__file__).resolve().parents[2] / 'config/rig.yaml'
 G = 9.80665
@@ -198,18 +199,18 @@ def test_i2c_error_bursts_are_retried_then_reinitialised_and_no_bad_sample_is_pu
     assert wait_for(lambda: len(rig.raw) > 300)
     # A short burst of NACKs (motor noise): retried, the FIFO reset, streaming goes on.
     buses.made[-1].chip.inject_errors(2, errno.EREMOTEIO)
-    assert wait_for(lambda: rig.node.read_errors >= 2)
-    assert rig.node.reinitialisations == 0
+    assert wait_for(lambda: rig.node.reader.read_errors >= 2)
+    assert rig.node.reader.reinitialisations == 0
     count = len(rig.raw)
     assert wait_for(lambda: len(rig.raw) > count + 300)
     # A long burst of EIO: past the retries, the chip is re-initialised through the link.
     buses.made[-1].chip.inject_errors(40, errno.EIO)
-    assert wait_for(lambda: rig.node.reinitialisations >= 1)
+    assert wait_for(lambda: rig.node.reader.reinitialisations >= 1)
     count = len(rig.raw)
     assert wait_for(lambda: len(rig.raw) > count + 300)
     assert wait_for(lambda: rig.value('read_errors') is not None
                     and int(rig.value('read_errors')) >= 6)
-    assert rig.node._thread.is_alive()
+    assert rig.node.reader.running
     assert_every_sample_is_a_real_one(rig.raw, buses)
 
 
@@ -219,7 +220,7 @@ def test_a_chip_that_is_not_an_mpu6050_is_reported_not_crashed_on(make):
     rig = make({}, buses)
     assert wait_for(lambda: rig.status() is not None and 'WHO_AM_I 0x72' in rig.status().message)
     assert rig.status().level == b'\x02'  # ERROR
-    assert not rig.raw and rig.node._thread.is_alive()
+    assert not rig.raw and rig.node.reader.running
 
 
 @pytest.fixture
@@ -318,7 +319,7 @@ def test_a_missing_i2c_bus_is_an_error_in_diagnostics_with_backoff_not_a_crash(m
     time.sleep(1.0)
     # Backoff: a handful of attempts a second at most, never a tight loop.
     assert rig.node.link.stats.failed_opens - opens <= 10
-    assert rig.node._thread.is_alive()
+    assert rig.node.reader.running
 
 
 def test_calibrate_on_start_and_the_orientation_reference(make):
@@ -349,8 +350,8 @@ def test_a_fifo_read_cut_short_is_never_published_misaligned(make):
     for _ in range(3):
         # Noise cuts a burst read after 5 bytes: the FIFO is 5 bytes out of step until reset.
         buses.made[-1].chip.break_next_fifo_read(5)
-        errors = rig.node.read_errors
-        assert wait_for(lambda errors=errors: rig.node.read_errors > errors)
+        errors = rig.node.reader.read_errors
+        assert wait_for(lambda errors=errors: rig.node.reader.read_errors > errors)
         count = len(rig.raw)
         assert wait_for(lambda count=count: len(rig.raw) > count + 100)
     assert_every_sample_is_a_real_one(rig.raw, buses)

@@ -12,10 +12,8 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from spun import Spun
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from waiting import wait_for
 
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.calibration import load_load_cell_calibration
@@ -24,6 +22,9 @@ from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.nodes.load_cell import LoadCellNode
 from softgrip_ros.sim.fake_rig import FakeRig
+
+from support.spun import Spun
+from support.waiting import wait_for
 
 RIG = Path(__file__).resolve().parents[2] / 'config/rig.yaml'
 DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -296,7 +297,7 @@ def test_ascii_lines_without_timestamps_keep_every_sample(tmp_path, cells):
         # none dropped as out of order: published keeps pace with what the board sent.
         assert wait_for(lambda: cell.node.published - published
                         >= 0.97 * (board.frames_sent - sent) - 2)
-        assert cell.node.out_of_order == 0
+        assert cell.node.pipeline.order.dropped == 0
         assert wait_for(lambda: cell.value('stamp_source') == 'arrival')
     finally:
         stop.set()
@@ -320,7 +321,7 @@ def test_a_wall_clock_step_moves_the_published_epoch_and_drops_nothing(fake, cel
     decoded, published = stats.samples, cell.node.published
     assert wait_for(lambda: stats.samples > decoded + 160)   # two seconds of samples
     assert wait_for(lambda: cell.node.published - published >= stats.samples - decoded - 1)
-    assert cell.node.out_of_order == 0
+    assert cell.node.pipeline.order.dropped == 0
     newest = cell.forces[-1].header.stamp
     newest_ns = newest.sec * 10**9 + newest.nanosec
     assert abs(newest_ns - time.time_ns()) < 0.5e9   # on the stepped clock, within jitter

@@ -19,15 +19,16 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
-from spun import Spun, enable
 from std_msgs.msg import Float64, Float64MultiArray, String
-from waiting import wait_for
 
 from softgrip_ros import conversions
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.model.estimator import rig_with_overrides
 from softgrip_ros.model.rig import load_rig
 from softgrip_ros.nodes.stiffness_estimator import StiffnessEstimatorNode
+
+from support.spun import Spun, enable
+from support.waiting import wait_for
 
 RIG = Path(__file__).resolve().parents[2] / 'config/rig.yaml'
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -17,13 +17,14 @@ import time
 
 import pytest
 import rclpy
-from suite_watch import SHORT, MotorWatch, softgrip
-from waiting import wait_for
 import yaml
 
 from softgrip_ros.trials.bag import bag_counts
 from softgrip_ros.trials.report import load_trial
 from softgrip_ros.trials.suite import FakeSuite
+
+from support.suite_watch import SHORT, MotorWatch, softgrip
+from support.waiting import wait_for
 
 #: Topics a trial bag must hold, each with a lower bound on its rate (messages per second of
 #: trial): the drivers' and controllers' configured rates, with room for a loaded machine.

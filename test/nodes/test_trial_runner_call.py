@@ -1,13 +1,20 @@
-"""RosRig._call resends idempotent requests; RosRig.enable tells its own fault from a trip.
+"""call_with_resend resends idempotent requests; RosRig.enable tells its own fault from a trip.
 
 With Fast DDS a client that calls as soon as the service is discovered can lose the response;
 the trial runner then waited its whole timeout and reported the estimator as not running.
-Here the client is a stand-in whose first request is never answered, as in that race.
+Here the client is a stand-in whose first requests are never answered, as in that race.
 """
 
 from __future__ import annotations
 
-from softgrip_ros.nodes.trial_runner import RosRig
+import threading
+from types import SimpleNamespace
+
+import pytest
+
+from softgrip_ros import ros_rig
+from softgrip_ros.ros_rig import RosRig, call_with_resend
+from softgrip_ros.trials.runner import GRASP, PUSH, TrialError, TrippedError
 
 
 class Future:
@@ -26,8 +33,9 @@ class Future:
 class LossyClient:
     """Loses the response to the first ``lost`` requests, answers the rest."""
 
-    def __init__(self, lost: int) -> None:
+    def __init__(self, lost: int, name: str = 'client') -> None:
         self.lost = lost
+        self.name = name
         self.sent = 0
         self.removed = 0
 
@@ -42,53 +50,66 @@ class LossyClient:
         self.removed += 1
 
 
+class AbsentService(LossyClient):
+    """A service that is never discovered."""
+
+    def wait_for_service(self, timeout_sec: float) -> bool:
+        return False
+
+
 def test_a_lost_response_is_recovered_by_sending_again():
     client = LossyClient(lost=1)
-    assert RosRig._call(None, client, 'set', 2.0, resend_every=0.1) == 'answer to set'
+    assert call_with_resend(client, 'set', 2.0, resend_every=0.1) == 'answer to set'
     assert client.sent == 2
     assert client.removed == 1   # the lost one is not left pending in the client
 
 
 def test_resending_stops_after_its_limit():
     client = LossyClient(lost=10)
-    assert RosRig._call(None, client, 'set', 0.5, resend_every=0.05, resends=2) is None
+    assert call_with_resend(client, 'set', 0.5, resend_every=0.05, resends=2) is None
     assert client.sent == 3 and client.removed == 3
 
 
 def test_without_resending_a_lost_response_times_out_and_is_forgotten():
     client = LossyClient(lost=1)
-    assert RosRig._call(None, client, 'enable', 0.3) is None
+    assert call_with_resend(client, 'enable', 0.3) is None
     assert client.sent == 1 and client.removed == 1
+
+
+def test_a_service_never_discovered_is_not_called():
+    client = AbsentService(lost=0)
+    assert call_with_resend(client, 'set', 0.1, resend_every=0.01) is None
+    assert client.sent == 0
+
+
+class EnablingClient(LossyClient):
+    """A controller's ~/enable that answers every request with success."""
+
+    def __init__(self, name: str, calls: list[str]) -> None:
+        super().__init__(lost=0, name=name)
+        self.calls = calls
+
+    def call_async(self, request: object) -> Future:
+        self.calls.append(self.name)
+        return Future(SimpleNamespace(success=True,
+                                      message='enabled: the command ramps from zero'))
 
 
 class EnableStub:
     """Stands in for a RosRig whose controllers answer every enable with success."""
 
     def __init__(self, faults: dict[str, str]) -> None:
-        import threading
-
-        from softgrip_ros.nodes.trial_runner import GRASP, PUSH
-
         self._lock = threading.Lock()
         self._faults = dict(faults)
-        self._enable = {GRASP: 'grasp client', PUSH: 'push client'}
         self.calls: list[str] = []
-
-    def _call(self, client: str, request: object, timeout: float) -> object:
-        from types import SimpleNamespace
-
-        self.calls.append(client)
-        return SimpleNamespace(success=True, message='enabled: the command ramps from zero')
+        self._enable = {GRASP: EnablingClient('grasp client', self.calls),
+                        PUSH: EnablingClient('push client', self.calls)}
 
     def fault(self) -> str:
         return RosRig.fault(self)
 
 
 def test_the_other_controller_faulting_during_an_enable_is_a_trip_not_a_timeout():
-    import pytest
-
-    from softgrip_ros.nodes.trial_runner import GRASP, PUSH, TrippedError
-
     # Grasp was enabled first and tripped while push settled: re-enabling push cannot clear
     # that, so the configuration must start again (it once spun here for the whole timeout).
     rig = EnableStub({GRASP: 'force data stale: 0.102 s old', PUSH: ''})
@@ -98,12 +119,7 @@ def test_the_other_controller_faulting_during_an_enable_is_a_trip_not_a_timeout(
 
 
 def test_a_controller_that_keeps_its_own_fault_is_tried_again_then_reported(monkeypatch):
-    import pytest
-
-    from softgrip_ros.nodes import trial_runner
-    from softgrip_ros.nodes.trial_runner import GRASP, PUSH, TrialError
-
-    monkeypatch.setattr(trial_runner, 'ENABLE_TIMEOUT', 1.5)
+    monkeypatch.setattr(ros_rig, 'ENABLE_TIMEOUT', 1.5)
     rig = EnableStub({GRASP: '', PUSH: 'force data stale'})
     with pytest.raises(TrialError, match='push_force_controller could not be enabled.*tripped'):
         RosRig.enable(rig, PUSH)

@@ -22,7 +22,9 @@ class Host:
     """The driver side of one port: pyserial and a parser."""
 
     def __init__(self, path):
-        self.port = SerialPort(str(path), 460800, timeout=0.01)
+        # The rig writes in this thread before each poll, so nothing is worth waiting for: a
+        # 10 ms read timeout cost each poll's last, empty read 10 ms (30 s of this module's 33).
+        self.port = SerialPort(str(path), 460800, timeout=0.0001)
         self.parser = protocol.BinaryParser()
         self.frames = []
 

@@ -6,13 +6,14 @@ from pathlib import Path
 import time
 
 import pytest
-from waiting import wait_for
 
 from softgrip_ros.devices.link import Backoff, DeviceLink, LinkState
 from softgrip_ros.devices.ports import default_run_dir
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.sim.pty import PtyPort
+
+from support.waiting import wait_for
 
 
 def test_every_byte_value_passes_unchanged_both_ways(tmp_path):

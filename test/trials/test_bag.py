@@ -82,6 +82,7 @@ def test_an_unclosed_bag_is_readable_without_its_open_segment(tmp_path):
     assert (tmp_path / 'bag/.segment-2').is_dir()
 
 
+@pytest.mark.system   # a child process
 def test_a_killed_recorder_leaves_a_readable_bag(tmp_path):
     script = tmp_path / 'record.py'
     script.write_text(textwrap.dedent(f"""
@@ -133,6 +134,7 @@ def test_mistakes_are_one_line_errors(tmp_path):
         read_bag(tmp_path / 'bad')
 
 
+@pytest.mark.system   # an rclpy context, a node and a publisher
 def test_a_recorder_stopped_at_once_still_records_a_latched_topic(tmp_path):
     # A trial refused at once publishes its latched events and stops within one discovery
     # period: the recorder's last look at stop() must find the topic and take its history.

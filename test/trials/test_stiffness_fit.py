@@ -91,6 +91,7 @@ def test_table3_becomes_a_turn_and_a_translation_per_newton():
     assert m['translation_mm'][-1][0] == pytest.approx(8.5 * m['mm_per_px'])
 
 
+@pytest.mark.system   # a child process
 def test_validate_paper_reports_both_models_before_and_after():
     result = validate(load_rig(ROOT / 'config/rig.yaml'))
     assert result['measured']['turn_deg_per_n'] == pytest.approx(0.2033, rel=1e-3)

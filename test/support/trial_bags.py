@@ -19,7 +19,7 @@ from std_msgs.msg import String
 from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
 from softgrip_ros.trials.report import EVENT_TOPIC, TOPICS
 
-RIG_TEXT = (Path(__file__).resolve().parents[1] / 'config/rig.yaml').read_text()
+RIG_TEXT = (Path(__file__).resolve().parents[2] / 'config/rig.yaml').read_text()
 #: Per newton of F1: the cube's x shift (m) and its turns about y and z (rad).
 RESPONSE = (-7e-5, -1.0e-3, 1.0e-3)
 RATE = 50.0

@@ -12,7 +12,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
-from waiting import wait_for
+
+from support.waiting import wait_for
 
 #: A protocol of three F1 steps: a trial in well under a minute.
 SHORT = {

@@ -9,9 +9,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.experimental import EventsExecutor
 from std_srvs.srv import Trigger
-from waiting import wait_for
 
 from softgrip_ros.nodes._common import spin_until
+
+from support.waiting import wait_for
 
 
 class Spun:
@@ -89,7 +90,7 @@ def enable(probe, service: str, timeout: float = 30.0, settle: float = 0.5) -> l
     from std_msgs.msg import String
     from std_srvs.srv import SetBool
 
-    from softgrip_ros.nodes.trial_runner import RosRig
+    from softgrip_ros.ros_rig import call_with_resend
 
     client = probe.create_client(SetBool, service)
     assert client.wait_for_service(timeout_sec=timeout)
@@ -103,7 +104,7 @@ def enable(probe, service: str, timeout: float = 30.0, settle: float = 0.5) -> l
     def enabled() -> bool:
         # Enabling is idempotent: the trial runner's call sends it again while a response is
         # missing (Fast DDS can lose one to a call made as the service is discovered).
-        answer = RosRig._call(None, client, SetBool.Request(data=True), 15.0, resend_every=5.0)
+        answer = call_with_resend(client, SetBool.Request(data=True), 15.0, resend_every=5.0)
         if answer is None:
             answers.append('no answer in 15 s')
             return False

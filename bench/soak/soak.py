@@ -16,7 +16,7 @@ Reported at the end (``--out``/soak.json and soak.md):
 - no node exited.
 
 Usage: ``make soak`` (30 minutes), ``make soak MINUTES=5``, or
-``.venv/bin/python bench/soak.py --minutes 30 --out DIR``.
+``.venv/bin/python bench/soak/soak.py --minutes 30 --out DIR``.
 """
 
 from __future__ import annotations
@@ -188,7 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = args.out or Path('trials') / time.strftime('soak-%Y%m%dT%H%M%SZ', time.gmtime())
     out.mkdir(parents=True, exist_ok=True)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    # The benchmarks' shared helpers are one folder up, in bench/ (run as a script, only
+    # bench/soak/ is on the path).
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import common
 
     env = common.local_ros('95')
