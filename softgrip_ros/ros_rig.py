@@ -45,13 +45,16 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 import yaml
 
 from softgrip_ros.control.realtime import freeze_startup_objects
+from softgrip_ros.conversions import decode_stamped_doubles
 from softgrip_ros.model.rig import parse_rig, safe_load_yaml
 from softgrip_ros.nodes._common import LATCHED, release_executor
+from softgrip_ros.nodes._companion import hand_taken_subscription
 from softgrip_ros.nodes.recorder import TopicRecorder
 from softgrip_ros.trials.bag import BagWriter
 from softgrip_ros.trials.prepare import prepare_trial
@@ -164,6 +167,11 @@ class RosRig:
         self.calibrations: dict[str, str] = {}
         n.create_subscription(WrenchStamped, '/grasp_load_cell/force', self._on_grasp,
                               qos_profile_sensor_data)
+        # Polled, not called back: a wait for a steady grasp asks for the newest orientation
+        # twenty times a second, and a callback for each of the IMU's 1000 would cost more.
+        self._imu = hand_taken_subscription(n, Imu, '/imu/data', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+        self._orientation: tuple[float, float, float, float] | None = None
         for key, controller in CONTROLLERS.items():
             n.create_subscription(String, f'/{controller}/fault',
                                   lambda m, k=key: self._on_fault(k, m.data), LATCHED)
@@ -183,6 +191,13 @@ class RosRig:
             except Exception:  # noqa: BLE001 - shutdown races only; the runner goes on
                 if not self.context.ok():
                     return
+
+    def orientation(self) -> tuple[float, float, float, float] | None:
+        """Return the IMU's newest orientation (x, y, z, w), or None before the first."""
+        taken = self._imu.handle.take_message(Imu, True)
+        if taken is not None:
+            self._orientation = decode_stamped_doubles(taken[0], 4)[1]
+        return self._orientation
 
     def _on_grasp(self, message: WrenchStamped) -> None:
         with self._lock:
@@ -423,6 +438,7 @@ class RosRig:
         self._executor.wake()
         self._thread.join(timeout=5.0)
         release_executor(self._executor, self.node)
+        self.node.destroy_subscription(self._imu)   # hand-taken: not the node's to destroy
         self.node.destroy_node()
         if self.suite is not None:
             self.suite.stop()

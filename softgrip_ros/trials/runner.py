@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+import math
 import time
 from typing import Any
 from typing import Protocol as Interface
@@ -26,6 +27,12 @@ from softgrip_ros.trials.protocol import Configuration, Protocol, Step
 GRASP, PUSH = 'grasp', 'push'
 #: How often the runner looks at the rig while it waits (s).
 POLL = 0.05
+#: rad the IMU's orientation may move over the steady time for the grasp to count as settled.
+#: A grasp shakes the cube, and the IMU's filter pulls its tilt back to gravity over about a
+#: second: a reference captured meanwhile carries the rest of that pull-back into every later
+#: reading (1 to 2 mrad, more than 1 N of inferred F1 on this rig). 1 mrad keeps that under a
+#: few tenths of a newton while the filter's own noise (a few tenths of a mrad) passes.
+ORIENTATION_STEADY = 1e-3
 #: Attempts per configuration: on the fake rig at a 2-core machine's margin a controller now
 #: and then trips on a late sample (docs/TRIALS.md); on the real rig a trip wants a person.
 ATTEMPTS = {'fake': 5, 'rig': 2}
@@ -70,6 +77,9 @@ class Rig(Interface):
 
     def capture_reference(self) -> None:
         """Have the estimator take the present pose as its reference."""
+
+    def orientation(self) -> tuple[float, float, float, float] | None:
+        """Return the IMU's latest orientation as a quaternion (x, y, z, w), or None."""
 
     def event(self, payload: dict[str, Any]) -> None:
         """Publish one trial event (recorded in the bag)."""
@@ -183,13 +193,15 @@ class TrialRunner:
         steady = self.protocol.steady
         start = self._clock()
         since: float | None = None
+        turns = SteadyOrientation(steady.time, ORIENTATION_STEADY)
         while True:
             self._check()
             now = self._clock()
             force = self.rig.grasp_force()
+            still = turns.update(now, self.rig.orientation())
             if force is not None and abs(force - c.grasp_force) <= steady.tolerance:
                 since = now if since is None else since
-                if now - since >= steady.time:
+                if now - since >= steady.time and still:
                     return
             else:
                 since = None
@@ -215,3 +227,33 @@ class TrialRunner:
             self._sleep(min(POLL, max(step.duration - held, 0.0)))
         self._check()
         self._announce(step, attempt, duration=step.duration, record=step.record)
+
+
+class SteadyOrientation:
+    """Whether an orientation has moved less than ``tolerance`` (rad) over the last ``span`` s.
+
+    Fed a quaternion (x, y, z, w) at each poll; None (no IMU) counts as steady, so a rig
+    without one waits on its forces alone.
+    """
+
+    def __init__(self, span: float, tolerance: float) -> None:
+        self.span = span
+        self.tolerance = tolerance
+        self._seen: list[tuple[float, tuple[float, ...]]] = []
+
+    def update(self, now: float, quaternion: tuple[float, ...] | None) -> bool:
+        """Take the orientation at ``now``; return whether it held still for the whole span."""
+        if quaternion is None:
+            return True
+        self._seen.append((now, quaternion))
+        while self._seen and now - self._seen[0][0] > self.span:
+            self._seen.pop(0)
+        if self._seen[0][0] > now - self.span * 0.9:
+            return False   # not seen for (nearly) the whole span yet
+        return all(_angle(q, quaternion) <= self.tolerance for _, q in self._seen)
+
+
+def _angle(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Return the angle (rad) of the rotation between two unit quaternions."""
+    dot = abs(sum(x * y for x, y in zip(a, b)))
+    return 2.0 * math.acos(min(1.0, dot))

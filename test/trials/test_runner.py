@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from softgrip_ros.trials.protocol import parse_protocol
-from softgrip_ros.trials.runner import GRASP, PUSH, TrialError, TrialRunner
+from softgrip_ros.trials.runner import (
+    GRASP,
+    ORIENTATION_STEADY,
+    PUSH,
+    SteadyOrientation,
+    TrialError,
+    TrialRunner,
+)
 
 PROTOCOL = {
     'protocol': 'tiny',
@@ -42,6 +51,7 @@ class MemoryRig:
         self.grasp_set_at = 0.0
         self.trip_at: float | None = None
         self.interrupt_at: float | None = None
+        self.turning_for = 0.0   # s the IMU's orientation moves after a grasp is set
 
     def configure(self, configuration, rig_text):
         self.calls.append(('configure', configuration.name))
@@ -75,7 +85,12 @@ class MemoryRig:
         return ''
 
     def capture_reference(self):
-        self.calls.append(('capture',))
+        self.calls.append(('capture', self.clock.now))
+
+    def orientation(self):
+        # Turning about z at 20 mrad/s (a filter pulling its tilt back), then still.
+        angle = 0.02 * min(max(self.clock.now - self.grasp_set_at, 0.0), self.turning_for)
+        return (0.0, 0.0, math.sin(angle / 2.0), math.cos(angle / 2.0))
 
     def event(self, payload):
         self.events.append(payload)
@@ -101,7 +116,7 @@ def test_a_trial_runs_every_step_in_order_and_ends_safe():
     pushes = [c[2] for c in rig.calls if c[:2] == ('set', PUSH)]
     assert pushes == [0.0, 0.0, 1.0, 2.0]
     # The reference is taken only after the grasp held steady for steady.time.
-    capture = rig.calls.index(('capture',))
+    capture = next(i for i, c in enumerate(rig.calls) if c[0] == 'capture')
     assert rig.calls.index(('set', GRASP, 30.0)) < capture
     assert rig.calls[-1] == ('safe',) and rig.setpoints == {GRASP: 0.0, PUSH: 0.0}
     holds = [e for e in rig.events if e['kind'] == 'hold']
@@ -154,3 +169,26 @@ def test_ctrl_c_makes_the_rig_safe_and_says_so():
         runner(rig, clock).run()
     assert rig.calls[-1] == ('safe',)
     assert kinds(rig)[-1] == 'trial_interrupted'
+
+
+def test_the_reference_waits_for_the_imu_to_stop_turning_as_well_as_the_force():
+    clock = Clock()
+    rig = MemoryRig(clock)
+    rig.turning_for = 1.2     # the force is steady 0.5 s after it is set; the IMU turns on
+    runner(rig, clock).run()
+    captured_at = next(c[1] for c in rig.calls if c[0] == 'capture')
+    steady_time = parse_protocol(PROTOCOL).steady.time
+    assert captured_at >= rig.grasp_set_at + 1.2 + 0.9 * steady_time
+
+
+def test_an_orientation_is_steady_once_it_held_within_tolerance_for_the_whole_span():
+    def turned(angle):
+        return (math.sin(angle / 2.0), 0.0, 0.0, math.cos(angle / 2.0))
+    steady = SteadyOrientation(1.0, ORIENTATION_STEADY)
+    assert steady.update(0.0, turned(0.0)) is False          # not seen for the span yet
+    assert steady.update(0.5, turned(0.0002)) is False
+    assert steady.update(1.0, turned(0.0004)) is True        # moved 0.4 mrad in 1 s
+    assert steady.update(1.5, turned(0.0020)) is False       # 1.6 mrad within the span
+    assert steady.update(2.6, turned(0.0021)) is False       # the window holds only this one
+    assert steady.update(3.6, turned(0.0022)) is True
+    assert SteadyOrientation(1.0, ORIENTATION_STEADY).update(0.0, None) is True   # no IMU
