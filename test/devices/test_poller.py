@@ -43,37 +43,31 @@ def wait_for(condition, timeout=5.0) -> bool:
     return condition()
 
 
-def make(chip: Chip, retries: int = 3):
+def run(chip: Chip, samples: int, retries: int = 3):
+    """Poll ``chip`` until ``samples`` reads came through; return the reader and what it gave."""
     got, gaps, warnings = [], [], []
     link = DeviceLink(chip.open)
     reader = PollingReader(link, chip.read, got.append, poll_s=0.002, retries=lambda: retries,
                            realign=lambda: setattr(chip, 'realigned', chip.realigned + 1),
                            on_gap=lambda: gaps.append(1), on_warning=warnings.append)
-    return reader, link, got, gaps, warnings
-
-
-def test_samples_are_handed_on_as_read():
-    chip = Chip()
-    reader, link, got, gaps, _ = make(chip)
     reader.start()
     try:
-        assert wait_for(lambda: len(got) >= 20)
+        assert wait_for(lambda: len(got) >= samples)
     finally:
         reader.stop()
         link.close()
+    return reader, got, gaps, warnings
+
+
+def test_samples_are_handed_on_as_read():
+    reader, _, gaps, _ = run(Chip(), 20)
     assert reader.running is False and reader.error is None and gaps == []
 
 
 def test_a_burst_of_failures_is_retried_and_realigned_without_reinitialising():
     chip = Chip()
     chip.failing = 2
-    reader, link, got, gaps, warnings = make(chip, retries=3)
-    reader.start()
-    try:
-        assert wait_for(lambda: len(got) >= 5)
-    finally:
-        reader.stop()
-        link.close()
+    reader, _, gaps, warnings = run(chip, 5, retries=3)
     assert reader.read_errors == 2 and reader.reinitialisations == 0
     assert len(warnings) == 2 and len(gaps) == 2
     assert chip.realigned == 2 and chip.opens == 1   # realigned before the read after each
@@ -82,13 +76,7 @@ def test_a_burst_of_failures_is_retried_and_realigned_without_reinitialising():
 def test_failures_past_the_retries_fail_the_link_and_it_reopens():
     chip = Chip()
     chip.failing = 5
-    reader, link, got, _, _ = make(chip, retries=1)
-    reader.start()
-    try:
-        assert wait_for(lambda: len(got) >= 3)
-    finally:
-        reader.stop()
-        link.close()
+    reader, _, _, _ = run(chip, 3, retries=1)
     assert reader.reinitialisations >= 1 and chip.opens >= 2
 
 

@@ -401,8 +401,13 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
 
             def mean(name, end=end, f1=f1, series=series):
                 values = [v for t, v in list(series[name]) if end - WINDOW <= t <= end]
-                assert values, (f'no {name} in the window at F1 = {f1} N',
-                                dict(node.core.withheld), s.status().message,
+                # The short facts first: pytest cuts a long message, and the suite's log
+                # tails would hide why the estimator withheld its outputs.
+                assert values, (f'no {name} in the window at F1 = {f1} N: '
+                                f'{s.status().message}; withheld '
+                                + ', '.join(f'{k}: {v}' for k, v in node.core.withheld.items())
+                                + f'; faults {faults}; newest minus window end '
+                                f'{[x[-1][0] - end if x else None for x in series.values()]}',
                                 [suite.tail(n, 2) for n in suite.processes])
                 return np.mean(values, axis=0)
 
