@@ -20,6 +20,7 @@
     auto_reference: true
     steady_time: 1.0          # s
     steady_tolerance: 0.3     # N
+    steady_rotation: 0.001    # rad: and the IMU orientation still within this (docs/TRIALS.md)
     reference_max_external: 0.3  # N
     reference_rearm: 2.0      # N
     # Model values may be changed at run time (validated; a bad one is refused with a reason):

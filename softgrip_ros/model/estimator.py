@@ -66,6 +66,9 @@ SETTINGS_PARAMETERS = (
           low=0.05, high=60.0),
     Param('steady_tolerance', 0.3, 'for an automatic capture the grasp force holds within '
           'this band either side, N', low=1e-3, high=100.0),
+    Param('steady_rotation', 1e-3, 'for an automatic capture the IMU orientation also moves '
+          'less than this over steady_time (the filter settles after a grasp shakes it), rad',
+          low=1e-5, high=0.1),
     Param('reference_max_external', 0.3, 'for an automatic capture |F1| stays below this, N',
           low=1e-3, high=100.0),
     Param('reference_rearm', 2.0, 'a grasp force this far from the one at capture captures '
@@ -109,6 +112,7 @@ class EstimatorSettings:
     auto_reference: bool = _SETTINGS['auto_reference']
     steady_time: float = _SETTINGS['steady_time']
     steady_tolerance: float = _SETTINGS['steady_tolerance']
+    steady_rotation: float = _SETTINGS['steady_rotation']
     reference_max_external: float = _SETTINGS['reference_max_external']
     reference_rearm: float = _SETTINGS['reference_rearm']
 
@@ -448,7 +452,7 @@ class StiffnessEstimator:
         self.reference_grasp = 0.0
         self.references = 0
         self._armed = self.settings.auto_reference
-        self._window: deque[tuple[int, float]] = deque()
+        self._window: deque[tuple[int, float, tuple[float, ...] | None]] = deque()
         self.prediction: Prediction | None = None
 
     @property
@@ -523,11 +527,12 @@ class StiffnessEstimator:
     def _watch_steady(self, stamp_ns: int, force: float, now_ns: int) -> None:
         s = self.settings
         window = self._window
-        window.append((stamp_ns, force))
+        orientation = self.orientation[1] if self._fresh(self.orientation, now_ns) else None
+        window.append((stamp_ns, force, orientation))
         span = int(s.steady_time * 1e9)
         while stamp_ns - window[0][0] > span:
             window.popleft()
-        values = [v for _, v in window]
+        values = [v for _, v, _ in window]
         if max(values) - min(values) > 2.0 * s.steady_tolerance:
             # Start the wait again from the samples that still agree with the newest.
             while window and abs(window[0][1] - force) > s.steady_tolerance:
@@ -536,6 +541,13 @@ class StiffnessEstimator:
         # The window is only as long as the samples in it: steady means held for the whole time
         # (less one sample period, which the stamps of 80 samples/s cannot resolve).
         if stamp_ns - window[0][0] < span * 0.95:
+            return
+        # And the cube has stopped turning: a grasp shakes it, and the IMU's filter pulls its
+        # tilt back over about a second; a reference taken meanwhile keeps the rest of that
+        # pull-back in every later reading (docs/TRIALS.md). Without an orientation, a capture
+        # fails anyway (capture_reference says why).
+        if orientation is not None and any(
+                q is None or _turn(q, orientation) > s.steady_rotation for _, _, q in window):
             return
         external = self.external
         if (external is not None and self._fresh(external, stamp_ns)
@@ -675,3 +687,9 @@ class StiffnessEstimator:
             self._armed = False
         elif self.reference is None:
             self._armed = True
+
+
+def _turn(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Return the angle (rad) of the rotation between two unit quaternions."""
+    dot = abs(sum(x * y for x, y in zip(a, b)))
+    return 2.0 * math.acos(min(1.0, dot))

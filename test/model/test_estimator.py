@@ -220,6 +220,28 @@ def test_the_reference_is_captured_once_per_steady_grasp(rig):
     assert est.references == 3 and est.reference_grasp == 33.0
 
 
+
+def test_an_automatic_capture_waits_for_the_orientation_to_stop_turning(rig):
+    # A steady grasp force while the IMU's filter still pulls its tilt back (4 mrad/s for 2 s):
+    # the reference waits until the orientation, too, moved at most steady_rotation (1 mrad)
+    # over steady_time, i.e. from 0.25 s before the turning stopped on.
+    def capture_time(steady_rotation: float) -> float | None:
+        est = StiffnessEstimator(rig, EstimatorSettings(
+            steady_time=1.0, steady_tolerance=0.3, steady_rotation=steady_rotation))
+        base = Rotation.from_quat(REFERENCE)
+        stamp, rate = T0, 80.0
+        for i in range(int(5.0 * rate)):
+            pitch = 0.004 * min(i / rate, 2.0)
+            est.offer_orientation(stamp, tuple((base * Rotation.from_euler('y', pitch)).as_quat()))
+            est.on_grasp(stamp, 30.0, stamp)
+            if est.references:
+                return i / rate
+            stamp += int(1e9 / rate)
+        return None
+    assert capture_time(0.1) == pytest.approx(1.0, abs=0.06)    # the force alone: at once
+    captured = capture_time(1e-3)
+    assert captured is not None and captured >= 1.75 + 0.95
+
 def test_a_noisy_grasp_is_not_steady(rig):
     est = StiffnessEstimator(rig, EstimatorSettings(steady_time=1.0, steady_tolerance=0.3))
     stamp = T0
