@@ -81,12 +81,11 @@ CALIBRATION_TOPICS = ('/imu/calibration', '/grasp_load_cell/calibration',
 EVENTS_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-FRESH = 0.5          # s: an older grasp-force sample is not "the grasp force now"
+FRESH = 0.5          # s: an older grasp force or orientation is not the one "now"
 ENABLE_TIMEOUT = 30.0
 SETTLE = 0.5         # s an enabled controller must stay unfaulted
 SUITE_READY_TIMEOUT = 90.0
 START_SETTLE = 2.0   # s after a fake suite is ready, before the first enable
-
 
 def call_with_resend(client: Any, request: Any, timeout: float, *,
                      resend_every: float | None = None, resends: int = 2) -> Any:
@@ -171,7 +170,7 @@ class RosRig:
         # twenty times a second, and a callback for each of the IMU's 1000 would cost more.
         self._imu = hand_taken_subscription(n, Imu, '/imu/data', QoSProfile(
             depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
-        self._orientation: tuple[float, float, float, float] | None = None
+        self._orientation: tuple[tuple[float, ...], float] | None = None   # (q, monotonic s)
         for key, controller in CONTROLLERS.items():
             n.create_subscription(String, f'/{controller}/fault',
                                   lambda m, k=key: self._on_fault(k, m.data), LATCHED)
@@ -195,9 +194,14 @@ class RosRig:
     def orientation(self) -> tuple[float, float, float, float] | None:
         """Return the IMU's newest orientation (x, y, z, w), or None before the first."""
         taken = self._imu.handle.take_message(Imu, True)
+        now = time.monotonic()
         if taken is not None:
-            self._orientation = decode_stamped_doubles(taken[0], 4)[1]
-        return self._orientation
+            self._orientation = (decode_stamped_doubles(taken[0], 4)[1], now)
+        if self._orientation is None or now - self._orientation[1] > FRESH:
+            # None, not the last one seen: an IMU that went quiet must not look still (the
+            # estimator's capture then says there is no recent orientation).
+            return None
+        return self._orientation[0]
 
     def _on_grasp(self, message: WrenchStamped) -> None:
         with self._lock:
@@ -438,7 +442,7 @@ class RosRig:
         self._executor.wake()
         self._thread.join(timeout=5.0)
         release_executor(self._executor, self.node)
-        self.node.destroy_subscription(self._imu)   # hand-taken: not the node's to destroy
+        self._imu.destroy()   # hand-taken: the node's destroy_node does not know it
         self.node.destroy_node()
         if self.suite is not None:
             self.suite.stop()
