@@ -138,3 +138,9 @@ class OrientationFilter:
         if w < 0.0:
             w, x, y, z = -w, -x, -y, -z  # one hemisphere, so plots do not jump
         return (x, y, z, w)
+
+
+def rotation_angle(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Return the angle (rad) of the rotation between two unit quaternions (either order)."""
+    dot = abs(sum(x * y for x, y in zip(a, b)))
+    return 2.0 * math.acos(min(1.0, dot))

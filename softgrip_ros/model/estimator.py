@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from softgrip_ros.devices.orientation_estimator import rotation_angle
 from softgrip_ros.errors import ConfigError, UnobservableError
 from softgrip_ros.model.grasp import FloatArray, GraspStiffness
 from softgrip_ros.model.rig import GraspModel, RigDescription, parse_rig
@@ -547,7 +548,8 @@ class StiffnessEstimator:
         # pull-back in every later reading (docs/TRIALS.md). Without an orientation, a capture
         # fails anyway (capture_reference says why).
         if orientation is not None and any(
-                q is None or _turn(q, orientation) > s.steady_rotation for _, _, q in window):
+                q is None or rotation_angle(q, orientation) > s.steady_rotation
+                for _, _, q in window):
             return
         external = self.external
         if (external is not None and self._fresh(external, stamp_ns)
@@ -688,8 +690,3 @@ class StiffnessEstimator:
         elif self.reference is None:
             self._armed = True
 
-
-def _turn(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    """Return the angle (rad) of the rotation between two unit quaternions."""
-    dot = abs(sum(x * y for x, y in zip(a, b)))
-    return 2.0 * math.acos(min(1.0, dot))

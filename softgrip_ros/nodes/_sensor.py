@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import threading
-import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -143,7 +142,3 @@ class SensorNode(Node):
         link.close()
         super().destroy_node()
 
-
-def age(last: float | None, now: float | None = None) -> float | None:
-    """Return s since ``last`` (monotonic), or None if there was none."""
-    return None if last is None else (time.monotonic() if now is None else now) - last

@@ -48,7 +48,7 @@ from softgrip_ros.devices.transport import I2CDevice, SerialPort, SMBusDevice
 from softgrip_ros.errors import DeviceError
 from softgrip_ros.nodes._common import run_node
 from softgrip_ros.nodes._parameters import Declarer, refuse_by_spec
-from softgrip_ros.nodes._sensor import SensorNode, age
+from softgrip_ros.nodes._sensor import SensorNode
 from softgrip_ros.parameters import Param
 
 TRANSPORTS = ('i2c', 'serial', 'sim')
@@ -307,7 +307,7 @@ class ImuDriverNode(SensorNode):
         pipeline = self.pipeline
         facts = self.reader_facts(pipeline.last_sample_monotonic, now)
         level, text = imu_health(facts, pipeline.frozen.frozen, self.calibration_state)
-        last = age(pipeline.last_sample_monotonic, now)
+        last = facts.sample_age
         values: dict[str, object] = {
             'transport': self._p['transport'], 'link': self.link.state.value,
             'configured_rate_hz': self.config.rate,

@@ -42,7 +42,7 @@ from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.nodes._common import run_node
 from softgrip_ros.nodes._parameters import Declarer
-from softgrip_ros.nodes._sensor import SensorNode, age
+from softgrip_ros.nodes._sensor import SensorNode
 from softgrip_ros.parameters import Param
 
 AXES = ('x', 'y', 'z')
@@ -189,7 +189,7 @@ class LoadCellNode(SensorNode):
         facts = self.reader_facts(pipeline.last_sample_monotonic, now)
         level, text = load_cell_health(facts, pipeline.frozen.frozen,
                                        pipeline.saturated_within(now))
-        last = age(pipeline.last_sample_monotonic, now)
+        last = facts.sample_age
         values: dict[str, object] = {
             'port': self.port, 'link': self.link.state.value,
             'rate_hz': round(self.measured_rate(pipeline.published), 1),

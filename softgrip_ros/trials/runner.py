@@ -16,11 +16,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-import math
 import time
 from typing import Any
 from typing import Protocol as Interface
 
+from softgrip_ros.devices.orientation_estimator import rotation_angle
 from softgrip_ros.errors import SoftgripError
 from softgrip_ros.trials.protocol import Configuration, Protocol, Step
 
@@ -250,10 +250,5 @@ class SteadyOrientation:
             self._seen.pop(0)
         if self._seen[0][0] > now - self.span * 0.9:
             return False   # not seen for (nearly) the whole span yet
-        return all(_angle(q, quaternion) <= self.tolerance for _, q in self._seen)
+        return all(rotation_angle(q, quaternion) <= self.tolerance for _, q in self._seen)
 
-
-def _angle(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    """Return the angle (rad) of the rotation between two unit quaternions."""
-    dot = abs(sum(x * y for x, y in zip(a, b)))
-    return 2.0 * math.acos(min(1.0, dot))
