@@ -12,7 +12,10 @@ loops, and then:
   destroyed. Meanwhile every trip either loop reports on its ``~/fault`` is counted, and each
   loop's worst second of period error (p99) is taken from its diagnostics.
 
-No baseline: the goals are the issue's own (no trip; at least 995 messages a second).
+The hz count has a baseline, measured first in the same run: the same counter on a bare rclpy
+publisher of the same Imu messages at 1 kHz (a timer, rclpy's default executor, nothing else
+running), which shows what the counter itself can take on this machine. The storm's goal is
+the issue's own: no trip.
 """
 
 from __future__ import annotations
@@ -55,6 +58,45 @@ print(' '.join(str(c) for c in counts))
 """
 
 
+#: A bare 1 kHz publisher of /imu/data for the hz baseline, for argv[1] seconds.
+BARE_IMU_CHILD = """
+import sys, time, rclpy
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Imu
+rclpy.init()
+node = rclpy.create_node('bare_imu')
+publisher = node.create_publisher(Imu, '/imu/data', qos_profile_sensor_data)
+message = Imu()
+message.header.frame_id = 'imu_link'
+def tick():
+    message.header.stamp = node.get_clock().now().to_msg()
+    publisher.publish(message)
+node.create_timer(0.001, tick)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+"""
+
+
+def count_like_hz(env: dict[str, str], seconds: int) -> list[int]:
+    """Count /imu/data as `ros2 topic hz` does for ``seconds``; return each whole second."""
+    hz = subprocess.run([sys.executable, '-c', HZ_CHILD, str(seconds)], env=env,
+                        capture_output=True, text=True, timeout=seconds + 60)
+    return [int(v) for v in hz.stdout.split()]
+
+
+def bare_hz(env: dict[str, str], seconds: int) -> list[int]:
+    """Count a bare 1 kHz publisher the same way: the counter's own limit on this machine."""
+    publisher = subprocess.Popen([sys.executable, '-c', BARE_IMU_CHILD, str(seconds + 8)],
+                                 env=env)
+    try:
+        time.sleep(2.0)
+        return count_like_hz(env, seconds)
+    finally:
+        publisher.kill()
+        publisher.wait()
+
+
 def _storm(count: int, seconds: float, stop: threading.Event) -> int:
     """Make ``count`` short-lived participants spread over ``seconds``; return how many."""
     import rclpy
@@ -88,6 +130,7 @@ def run() -> dict:
     from std_msgs.msg import String
 
     env = common.local_ros('48')
+    bare_per_second = bare_hz(env, HZ_SECONDS)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('graph_bench', context=context)
@@ -124,9 +167,7 @@ def run() -> dict:
             _enable_both(executor, node, time.monotonic() + 40.0)
             spinner.start()
             time.sleep(3.0)
-            hz = subprocess.run([sys.executable, '-c', HZ_CHILD, str(HZ_SECONDS)], env=env,
-                                capture_output=True, text=True, timeout=HZ_SECONDS + 60)
-            per_second = [int(v) for v in hz.stdout.split()]
+            per_second = count_like_hz(env, HZ_SECONDS)
             mark = time.monotonic()
             for name in CONTROLLERS:
                 jitter[name].clear()
@@ -144,6 +185,10 @@ def run() -> dict:
     return {'hz_per_second': per_second,
             'hz_mean': sum(per_second) / len(per_second) if per_second else None,
             'hz_min': min(per_second) if per_second else None,
+            'bare_hz_per_second': bare_per_second,
+            'bare_hz_mean': (sum(bare_per_second) / len(bare_per_second) if bare_per_second
+                             else None),
+            'bare_hz_min': min(bare_per_second) if bare_per_second else None,
             'storm_participants': made, 'storm_seconds': storm_s, 'storm_trips': trips,
             'storm_worst_period_error_ms': {n: max(v, default=None) for n, v in jitter.items()}}
 
@@ -154,8 +199,9 @@ def rows(r: dict) -> list:
 
     out = [
         Row(20, 'IMU as `ros2 topic hz` counts it beside the suite, mean per second', '/s',
-            r['hz_mean'], None, '', ('>=', TARGET_HZ)),
-        Row(20, 'IMU as `ros2 topic hz` counts it, slowest second', '/s', r['hz_min']),
+            r['hz_mean'], r.get('bare_hz_mean'), 'bare 1 kHz publisher', ('>=', TARGET_HZ)),
+        Row(20, 'IMU as `ros2 topic hz` counts it, slowest second', '/s', r['hz_min'],
+            r.get('bare_hz_min'), 'bare 1 kHz publisher'),
         Row(20, f'short-lived participants made beside the suite in {STORM_SECONDS:g} s',
             'participants', r['storm_participants'], None, '', ('>=', float(STORM))),
         Row(20, 'force-loop trips during those participants', 'trips', len(r['storm_trips']),

@@ -25,6 +25,7 @@ import time
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+import bench_busy  # noqa: E402
 import bench_dashboard  # noqa: E402
 import bench_estimator  # noqa: E402
 import bench_fake_rig  # noqa: E402
@@ -45,7 +46,7 @@ BENCHES = {
     'imu': bench_imu, 'load_cell': bench_load_cell, 'force_controller': bench_force_controller,
     'estimator': bench_estimator, 'dashboard': bench_dashboard,
     'slow_clients': bench_slow_clients, 'suite': bench_suite,
-    'graph': bench_graph, 'stop': bench_stop,
+    'graph': bench_graph, 'stop': bench_stop, 'busy': bench_busy,
 }
 RESULTS = HERE / 'results.json'
 MARKDOWN = HERE / 'results.md'

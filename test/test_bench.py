@@ -90,3 +90,35 @@ def test_every_child_process_a_benchmark_names_is_in_bench_children():
 
 def test_the_dashboard_benchmark_starts_chromium_as_the_page_test_does():
     assert common.CHROMIUM_FLAGS == browser.FLAGS
+
+
+def test_the_busy_benchmark_reads_lost_attempts_and_the_grasps_imu_gap_from_a_bag(tmp_path):
+    import bench_busy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import String
+
+    from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
+    from softgrip_ros.trials.report import EVENT_TOPIC
+
+    writer = BagWriter(tmp_path / 'bag', segment_seconds=1e6,
+                       custom_data={'softgrip.protocol': 'tiny', 'softgrip.rigs': '{}'})
+    volatile = (offered_qos(True, False),)
+    events = writer.add_topic(Topic(EVENT_TOPIC, 'std_msgs/msg/String', volatile))
+    imu = writer.add_topic(Topic('/imu/data', 'sensor_msgs/msg/Imu', volatile))
+    for t, fields in ((10.0, {'kind': 'set_grasp'}),
+                      (10.5, {'kind': 'attempt_failed', 'reason': 'a controller faulted: '
+                              'stale; meanwhile the host took 90 ms (steal): held up'}),
+                      (12.0, {'kind': 'release'})):
+        data = json.dumps({'configuration': 'a', 'attempt': 1, 'time': t, **fields})
+        writer.write(events, round(t * 1e9), serialize_message(String(data=data)))
+    # Received every 1 ms from 9 s to 13 s, but for 0.3 s from 11.0 s; the grasp is 10-12 s.
+    sample = serialize_message(Imu())
+    for k in range(4000):
+        t = 9.0 + k * 1e-3
+        if not 11.0 < t < 11.3 and not 9.5 < t < 9.9:   # a longer gap before the grasp
+            writer.write(imu, round(t * 1e9), sample)
+    writer.close()
+    assert bench_busy.failed_attempts(tmp_path / 'bag') == [
+        'a controller faulted: stale; meanwhile the host took 90 ms (steal): held up']
+    assert bench_busy.grasp_gap_ms(tmp_path / 'bag') == pytest.approx(300.0, abs=1.5)

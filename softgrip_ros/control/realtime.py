@@ -9,12 +9,18 @@ elsewhere the loop runs at normal priority and says so once. The loop sleeps bet
 were it ever to run away, the kernel's real-time throttling (``sched_rt_runtime_us``, 95 % by
 default, -1 turns it off) still leaves other threads a share of each core, and the motor
 driver's own command timeout zeroes the motor whenever commands stop.
+
+No priority inside a virtual machine outlasts a virtual CPU that its host stops: the host's
+"steal" (:class:`StealMeter`) is how a trip that came from such a stall says so.
 """
 
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Callable
 import gc
 import os
+import time
 
 try:
     import resource
@@ -99,3 +105,65 @@ def _rtprio_hint(priority: int) -> str:
     have = '' if limit is None else f"; this user's rtprio limit is {limit}"
     return (f'needs root, CAP_SYS_NICE or an rtprio limit of at least {priority} in '
             f'/etc/security/limits.conf{have}')
+
+
+def read_steal() -> list[float] | None:
+    """Return each CPU's steal time so far (s), from /proc/stat; None where there is none.
+
+    Steal is time a virtual CPU was ready to run but its host ran something else: for the
+    programs inside, the machine stood still.
+    """
+    try:
+        with open('/proc/stat') as stat:
+            lines = [line.split() for line in stat if line.startswith('cpu')]
+        tick = os.sysconf('SC_CLK_TCK')
+    except (OSError, ValueError, AttributeError):
+        return None
+    # 'cpu' is the sum; 'cpu0', 'cpu1', ... each one, whose 8th value is steal in ticks.
+    per_cpu = [fields for fields in lines if fields[0] != 'cpu' and len(fields) > 8]
+    try:
+        return [int(fields[8]) / tick for fields in per_cpu] or None
+    except ValueError:
+        return None
+
+
+class StealMeter:
+    """How much time the host took from any one of this machine's CPUs lately; see the module.
+
+    :meth:`sample` records each CPU's steal so far (call it a few times a second);
+    :meth:`stolen` is the most any one CPU lost between the newest sample and the newest one at
+    least ``window_s`` older, both taken now if ``refresh``. Where the platform reports no steal
+    (bare metal, not Linux) it is always 0. Samples from several threads are safe: a deque.
+    """
+
+    def __init__(self, read: Callable[[], list[float] | None] = read_steal,
+                 clock: Callable[[], float] = time.monotonic, keep: int = 64) -> None:
+        self._read = read
+        self._clock = clock
+        self._samples: deque[tuple[float, list[float]]] = deque(maxlen=keep)
+
+    def sample(self) -> None:
+        """Record the steal so far."""
+        steal = self._read()
+        if steal is not None:
+            self._samples.append((self._clock(), steal))
+
+    def stolen(self, window_s: float, refresh: bool = True) -> float:
+        """Return the most steal (s) of any one CPU over about the last ``window_s``."""
+        if refresh:
+            self.sample()
+        samples = list(self._samples)
+        if len(samples) < 2:
+            return 0.0
+        newest_at, newest = samples[-1]
+        older = [steal for at, steal in samples if at <= newest_at - window_s]
+        oldest = older[-1] if older else samples[0][1]
+        return max((now - then for now, then in zip(newest, oldest)), default=0.0)
+
+
+def steal_note(stolen_s: float, threshold_s: float = 0.01) -> str:
+    """Return what a trip's message adds for ``stolen_s`` of host steal ('' below threshold)."""
+    if stolen_s < threshold_s:
+        return ''
+    return (f'; meanwhile the host took {stolen_s * 1e3:.0f} ms from one of this virtual '
+            "machine's CPUs (steal): the computer was held up, not the sensor")

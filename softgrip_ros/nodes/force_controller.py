@@ -34,7 +34,12 @@ from softgrip_ros import conversions
 from softgrip_ros.control import rules
 from softgrip_ros.control.force_pd import ForceLoop, LoopState, PdLaw
 from softgrip_ros.control.motor import MOTOR_PARAMETERS, Motor
-from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
+from softgrip_ros.control.realtime import (
+    PRIORITY_RANGE,
+    StealMeter,
+    steal_note,
+    use_fifo_priority,
+)
 from softgrip_ros.devices.link import LinkState
 from softgrip_ros.devices.ports import resolve_port
 from softgrip_ros.errors import ConfigError
@@ -105,6 +110,8 @@ class ForceControllerNode(Node):
         self.loop_priority = 0                   # SCHED_FIFO priority in force (0: normal)
         self.latencies = rules.Recent()          # sample receipt to command written, s
         self._fault_reported = None
+        self.steal = StealMeter()       # sampled with each health check
+        self.fault_steal = 0.0           # s of host steal just before the latest fault
         self._state_pub = self.create_publisher(JointState, '~/state', qos_profile_sensor_data)
         self._state_msg = JointState(name=list(rules.STATE_NAMES))
         self._fault_pub = self.create_publisher(String, '~/fault', LATCHED)
@@ -301,11 +308,18 @@ class ForceControllerNode(Node):
     def _publish_fault(self) -> None:
         fault = self.loop.fault
         self._fault_reported = fault
-        self._fault_pub.publish(String(data=fault))
+        # A trip in a virtual machine whose host just stopped a CPU says so: the data was as
+        # stale as the loop found it (the trip was right), but no fix of ours would have helped.
+        # Over the stale timeout before it, and up to one health check more.
+        window = self.loop.safety.stale_timeout + DIAGNOSTICS_CHECK
+        self.fault_steal = self.steal.stolen(window) if fault else 0.0
+        text = fault + steal_note(self.fault_steal) if fault else fault
+        self._fault_pub.publish(String(data=text))
         if fault:
-            self.get_logger().error(f'force loop fault: {fault}; command zero until re-enabled')
+            self.get_logger().error(f'force loop fault: {text}; command zero until re-enabled')
 
     def _publish_diagnostics(self) -> None:
+        self.steal.sample()
         level, text = rules.controller_health(self.loop, self.link)
         name = f'softgrip force_controller {self.get_name()}'
         self._diagnostics_pub.publish_if_due(((name, bytes([level]), text),),
@@ -317,6 +331,8 @@ class ForceControllerNode(Node):
             self.loop, self.motor, self.period_errors, self.loop_priority,
             time.time() - sample[0] if sample else None, self.setpoints_clamped,
             self.internal_errors)
+        values.update(host_steal_ms=round(self.steal.stolen(1.0, refresh=False) * 1e3),
+                      fault_host_steal_ms=round(self.fault_steal * 1e3))
         msg = DiagnosticArray(header=conversions.header(self.get_clock().now().nanoseconds, ''))
         msg.status.append(conversions.diagnostic_status(name, self.port, bytes([level]), text,
                                                         values))

@@ -7,6 +7,7 @@ import threading
 
 import pytest
 
+from softgrip_ros.control import realtime
 from softgrip_ros.control.realtime import PRIORITY_RANGE, use_fifo_priority
 
 
@@ -113,3 +114,40 @@ def test_freezing_leaves_what_was_built_out_of_later_collections():
     out = subprocess.run([sys.executable, '-c', child], capture_output=True, text=True,
                          timeout=60, check=True).stdout.split()
     assert out == ['True', 'True', 'True'], out
+
+
+def test_steal_is_read_per_cpu_from_proc_stat():
+    steal = realtime.read_steal()
+    if not os.path.exists('/proc/stat'):
+        assert steal is None
+        return
+    assert steal is not None and len(steal) == os.cpu_count()
+    assert all(value >= 0.0 for value in steal)
+
+
+def test_the_steal_meter_reports_the_most_one_cpu_lost_over_the_window():
+    now = [0.0]
+    readings = iter([[1.0, 2.0], [1.0, 2.0], [1.02, 2.0], [1.02, 2.09], [1.02, 2.09]])
+    meter = realtime.StealMeter(read=lambda: next(readings), clock=lambda: now[0])
+    assert meter.stolen(0.5, refresh=False) == 0.0          # no samples yet
+    for at in (0.0, 0.2, 0.4, 0.6):
+        now[0] = at
+        meter.sample()
+    # From the newest sample at least 0.3 s older (t=0.2) to t=0.6: cpu1 lost 90 ms.
+    assert abs(meter.stolen(0.3, refresh=False) - 0.09) < 1e-9
+    # A window longer than the record: from the oldest sample.
+    assert abs(meter.stolen(5.0, refresh=False) - 0.09) < 1e-9
+    now[0] = 0.8
+    assert meter.stolen(0.1) == 0.0                          # refreshed: nothing since t=0.6
+
+
+def test_a_platform_without_steal_reports_none_stolen():
+    meter = realtime.StealMeter(read=lambda: None)
+    meter.sample()
+    assert meter.stolen(1.0) == 0.0
+
+
+def test_the_steal_note_names_the_stall_only_past_its_threshold():
+    assert realtime.steal_note(0.005) == ''
+    note = realtime.steal_note(0.1)
+    assert '100 ms' in note and 'steal' in note and note.startswith('; ')

@@ -346,6 +346,51 @@ def rig(tmp_path_factory):
 
 @pytest.mark.parametrize('row', ROWS, ids=[r.id for r in ROWS])
 def test_fault(rig, row):
+    # A row may be run again, at most HOST_RETRIES times, only when a loop tripped while the
+    # host took at least half a stale timeout from one of the machine's CPUs (the controller
+    # says so: fault_host_steal_ms). That trip was right, but it tells nothing about the row.
+    for attempt in range(HOST_RETRIES + 1):
+        tripped_before = _trip_counts(rig.probe)
+        try:
+            _run_row(rig, row)
+            return
+        except AssertionError:
+            stall = _host_stall(rig.probe, tripped_before)
+            if not stall or attempt == HOST_RETRIES:
+                raise
+            print(f'{row.id}: run again: {stall}')
+
+
+#: How often test_fault runs a row again after a trip the host's steal explains.
+HOST_RETRIES = 2
+
+
+def _trip_counts(probe: Probe) -> dict[str, int]:
+    return {key: int(probe.latest[STATUS[key]].values.get('trips', 0))
+            for key in CONTROLLERS if STATUS[key] in probe.latest}
+
+
+def _host_stall(probe: Probe, tripped_before: dict[str, int]) -> str:
+    """Say which loop tripped since ``tripped_before`` while the host held the machine, or ''."""
+    # A trip's diagnostics go out within a health check (0.2 s) of it: wait for them a little.
+    wait_for(lambda: any(v > tripped_before.get(k, 0) for k, v in _trip_counts(probe).items()),
+             1.5)
+    for key in CONTROLLERS:
+        seen = probe.latest.get(STATUS[key])
+        if seen is None or int(seen.values.get('trips', 0)) <= tripped_before.get(key, 0):
+            continue
+        steal_ms = int(seen.values.get('fault_host_steal_ms', 0))
+        if steal_ms >= HOST_STALL_MS:
+            fault = seen.values.get('fault')
+            return f'the {key} loop tripped ({fault}) with {steal_ms} ms of steal'
+    return ''
+
+
+#: Steal (ms, one CPU) that explains a stale trip: half the 0.1 s stale timeout.
+HOST_STALL_MS = 50
+
+
+def _run_row(rig: Rig, row: Row) -> None:
     probe = rig.probe
     name = STATUS[row.status]
     probe.drive()

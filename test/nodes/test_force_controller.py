@@ -26,6 +26,7 @@ from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import SetBool
 
 from softgrip_ros import conversions
+from softgrip_ros.control.realtime import StealMeter
 from softgrip_ros.devices import protocol
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.nodes.force_controller import ForceControllerNode
@@ -242,6 +243,33 @@ def test_stale_force_data_zeroes_the_motor_one_period_after_stale_timeout(contro
     # The last sample may be up to its 10 ms period old already; then stale_timeout (50 ms)
     # and at most one 2 ms loop period more.
     assert_tripped(c, 'stale', mark, allowed=math.ceil((0.05 + 0.01 + T) / T) + 1)
+
+
+def test_a_trip_while_the_host_stole_a_cpu_says_so_and_one_without_does_not(controller):
+    c = controller()
+    c.sensor.value = 5.0
+    c.running_at(10.0)
+    # A host that took 80 ms of cpu1 between two of the meter's samples (as /proc/stat would
+    # say): the stale trip that follows names it, in the fault and in the diagnostics.
+    stolen = [[1.0, 2.0]]
+    c.node.steal = StealMeter(read=lambda: list(stolen[0]))
+    c.node.steal.sample()
+    stolen[0] = [1.0, 2.08]
+    c.sensor.running = False
+    assert wait_for(lambda: c.faults and 'stale' in c.faults[-1])
+    assert 'host took 80 ms' in c.faults[-1] and '(steal)' in c.faults[-1], c.faults[-1]
+    assert 'steal' not in c.node.loop.fault   # the loop's own reason is unchanged
+    assert wait_for(lambda: c.value('fault_host_steal_ms') == '80'), c.value('fault')
+    # Re-armed once the meter's record holds no steal over a whole window (a stale timeout
+    # and a health check), and stale again: a plain stale trip.
+    time.sleep(0.6)
+    c.sensor.running = True
+    assert wait_for(lambda: c.node._sample is not None and time.time() - c.node._sample[0] < 0.02)
+    assert c.enable().success
+    assert wait_for(lambda: c.node.loop.state.value == 'running')
+    c.sensor.running = False
+    assert wait_for(lambda: len(c.faults) >= 3 and 'stale' in c.faults[-1])
+    assert 'steal' not in c.faults[-1], c.faults[-1]
 
 
 def test_re_enabling_ramps_from_zero_never_to_the_old_command(controller):
