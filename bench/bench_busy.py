@@ -62,6 +62,16 @@ def failed_attempts(bag: Path) -> list[str]:
             if e.get('kind') == 'attempt_failed']
 
 
+def node_errors(logs: Path, most: int = 6) -> list[str]:
+    """Return the nodes' error lines in a trial's logs (why a link was lost, what faulted)."""
+    lines = []
+    for log in sorted(logs.rglob('*.log')):
+        for line in log.read_text(errors='replace').splitlines():
+            if '[ERROR]' in line or 'link lost' in line:
+                lines.append(f'{log.stem}: {line.split("]: ", 1)[-1]}')
+    return lines[:most]
+
+
 def one_run(out: Path, env: dict[str, str]) -> dict:
     """Run the 4.1 trial beside a busy loop; return what it cost."""
     steal_before = read_steal()
@@ -85,6 +95,7 @@ def one_run(out: Path, env: dict[str, str]) -> dict:
             'explained_by_steal': sum('(steal)' in r for r in reasons),
             'imu_gap_ms': grasp_gap_ms(bag) if trial.returncode == 0 else None,
             'steal_ms': steal_ms,
+            'node_errors': node_errors(out / 'logs') if reasons else [],
             'stderr_tail': trial.stderr.strip().splitlines()[-2:]}
 
 

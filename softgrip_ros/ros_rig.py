@@ -56,6 +56,7 @@ from softgrip_ros.model.rig import parse_rig, safe_load_yaml
 from softgrip_ros.nodes._common import LATCHED, release_executor
 from softgrip_ros.nodes._companion import hand_taken_subscription
 from softgrip_ros.nodes.recorder import TopicRecorder
+from softgrip_ros.threads import name_os_thread
 from softgrip_ros.trials.bag import BagWriter
 from softgrip_ros.trials.prepare import prepare_trial
 from softgrip_ros.trials.protocol import Configuration
@@ -184,6 +185,7 @@ class RosRig:
         self._thread.start()
 
     def _spin(self) -> None:
+        name_os_thread()
         while self.context.ok() and not self._stopping.is_set():
             try:
                 self._executor.spin_once(timeout_sec=0.1)

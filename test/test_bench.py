@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 import re
 
@@ -122,3 +123,27 @@ def test_the_busy_benchmark_reads_lost_attempts_and_the_grasps_imu_gap_from_a_ba
     assert bench_busy.failed_attempts(tmp_path / 'bag') == [
         'a controller faulted: stale; meanwhile the host took 90 ms (steal): held up']
     assert bench_busy.grasp_gap_ms(tmp_path / 'bag') == pytest.approx(300.0, abs=1.5)
+
+
+def test_the_suite_profile_reads_threads_from_proc_and_py_spy_stacks(tmp_path):
+    import threading
+
+    import profile_suite
+
+    stop = threading.Event()
+    worker = threading.Thread(target=lambda: stop.wait(5), name='probe-worker')
+    worker.start()
+    try:
+        times = profile_suite.thread_times(os.getpid())
+        assert threading.get_native_id() in {tid for tid, _ in times}
+        assert all(spent >= 0.0 for spent in times.values())
+    finally:
+        stop.set()
+        worker.join()
+    assert profile_suite.thread_times(2**22 + 12345) == {}   # no such process: nothing
+    raw = tmp_path / 'raw.txt'
+    raw.write_text('main (a.py:1);loop (a.py:5) 30\nmain (a.py:1);publish (b.py:9) 10\n'
+                   'main (a.py:1);loop (a.py:5) 20\n')
+    assert profile_suite.own_samples(raw) == [' 83.3%  loop (a.py:5)',
+                                              ' 16.7%  publish (b.py:9)']
+    assert profile_suite.own_samples(tmp_path / 'none.txt') == []

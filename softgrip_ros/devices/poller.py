@@ -18,6 +18,7 @@ from typing import Any
 
 from softgrip_ros.devices.link import DeviceLink
 from softgrip_ros.errors import DeviceError
+from softgrip_ros.threads import name_os_thread
 
 #: s a failed read waits at most before the next try (2, 4, 8 ... ms before that).
 MAX_RETRY_WAIT = 0.05
@@ -73,6 +74,7 @@ class PollingReader:
             self._thread.join(timeout=timeout)
 
     def _run(self) -> None:
+        name_os_thread()
         try:
             self._poll()
         except BaseException as exc:  # noqa: BLE001 - kept for the owner's diagnostics

@@ -13,6 +13,7 @@ import time
 
 from softgrip_ros.devices.link import DeviceLink, LinkState
 from softgrip_ros.devices.protocol import Frame, StreamParser
+from softgrip_ros.threads import name_os_thread
 
 #: Bytes asked for per read: several frames, and bounded so one read never holds much.
 READ_CHUNK = 512
@@ -63,6 +64,7 @@ class StreamReader:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        name_os_thread()
         try:
             while not self._stop.is_set():
                 data = self.link.read(READ_CHUNK, self._stop)

@@ -29,6 +29,7 @@ from rclpy.subscription import Subscription
 
 from softgrip_ros.control.realtime import use_fifo_priority
 from softgrip_ros.nodes._common import release_executor, spin_until
+from softgrip_ros.threads import name_os_thread
 
 
 class ExecutorThread(threading.Thread):
@@ -52,6 +53,7 @@ class ExecutorThread(threading.Thread):
 
     def run(self) -> None:
         """Spin the node until ``stop`` is set or its context shuts down."""
+        name_os_thread()
         use_fifo_priority(self.priority)
         try:
             spin_until(self.executor, self.node.context, self.stop)

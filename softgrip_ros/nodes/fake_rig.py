@@ -31,6 +31,7 @@ from softgrip_ros.nodes._parameters import Declarer
 from softgrip_ros.parameters import Param
 from softgrip_ros.resources import config_file
 from softgrip_ros.sim.fake_rig import LOAD_CELLS, MOTORS, PORT_NAMES, FakeRig
+from softgrip_ros.threads import name_os_thread
 
 #: Faults that are states, set and cleared by parameter: fault.<name>.
 STATE_FAULTS = (*(f'{port}_unplugged' for port in PORT_NAMES), 'imu_stuck',
@@ -204,6 +205,7 @@ class FakeRigNode(Node):
     # Running and publishing ----------------------------------------------------------------------
 
     def _run(self) -> None:
+        name_os_thread()
         refused = use_fifo_priority(self.get_parameter('device_priority').value)
         if refused:
             self.get_logger().warning(f'device_priority: {refused}; the emulated boards run at '

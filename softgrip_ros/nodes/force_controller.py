@@ -47,6 +47,7 @@ from softgrip_ros.nodes._common import DIAGNOSTICS_CHECK, LATCHED, DiagnosticsGa
 from softgrip_ros.nodes._companion import ExecutorThread, WaitedInputs, hand_taken_subscription
 from softgrip_ros.nodes._parameters import Declarer
 from softgrip_ros.parameters import Param
+from softgrip_ros.threads import name_os_thread
 
 AXES = ('x', 'y', 'z')
 #: The motor's parameters (control/motor.py), these, then the loop's (control/force_pd.py).
@@ -258,6 +259,7 @@ class ForceControllerNode(Node):
         self._inputs.wake()  # no callback may stop the loop's inputs silently: zero at once
 
     def _run(self) -> None:
+        name_os_thread()
         refused = use_fifo_priority(self._p['loop_priority'])
         self.loop_priority = 0 if refused else self._p['loop_priority']
         if refused:

@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from softgrip_ros.nodes._parameters import Declarer
 from softgrip_ros.parameters import Param
+from softgrip_ros.threads import name_os_thread
 from softgrip_ros.trials.bag import BagWriter, Topic, offered_qos
 
 #: Not recorded: parameter churn of every node says nothing about a trial.
@@ -116,6 +117,7 @@ class TopicRecorder:
         return added
 
     def _run(self) -> None:
+        name_os_thread()
         # Not niced: a low-priority thread that needs the interpreter lock loses every race
         # for it against busy threads of this process, and was seen to record nothing for
         # 15 s, its subscriptions' queues overflowing meanwhile.
