@@ -141,6 +141,7 @@ class StealMeter:
         self._read = read
         self._clock = clock
         self._samples: deque[tuple[float, list[float]]] = deque(maxlen=keep)
+        self.at_fault = 0.0   # s of steal before the latest fault (:meth:`annotate`)
 
     def sample(self) -> None:
         """Record the steal so far."""
@@ -159,6 +160,21 @@ class StealMeter:
         older = [steal for at, steal in samples if at <= newest_at - window_s]
         oldest = older[-1] if older else samples[0][1]
         return max((now - then for now, then in zip(newest, oldest)), default=0.0)
+
+    def annotate(self, fault: str, window_s: float) -> str:
+        """Return ``fault`` with the steal of the last ``window_s`` named; '' (no fault) stays.
+
+        A trip in a virtual machine whose host just took a CPU says so: the data was as stale
+        as the loop found it, and the trip was right, but no fix in the suite would have
+        helped. The steal is kept as :attr:`at_fault`.
+        """
+        self.at_fault = self.stolen(window_s) if fault else 0.0
+        return fault + steal_note(self.at_fault) if fault else fault
+
+    def values(self) -> dict[str, int]:
+        """Return, for diagnostics, the steal of the last second and at the latest fault (ms)."""
+        return {'host_steal_ms': round(self.stolen(1.0, refresh=False) * 1e3),
+                'fault_host_steal_ms': round(self.at_fault * 1e3)}
 
 
 def steal_note(stolen_s: float, threshold_s: float = 0.01) -> str:

@@ -34,12 +34,7 @@ from softgrip_ros import conversions
 from softgrip_ros.control import rules
 from softgrip_ros.control.force_pd import ForceLoop, LoopState, PdLaw
 from softgrip_ros.control.motor import MOTOR_PARAMETERS, Motor
-from softgrip_ros.control.realtime import (
-    PRIORITY_RANGE,
-    StealMeter,
-    steal_note,
-    use_fifo_priority,
-)
+from softgrip_ros.control.realtime import PRIORITY_RANGE, StealMeter, use_fifo_priority
 from softgrip_ros.devices.link import LinkState
 from softgrip_ros.devices.ports import resolve_port
 from softgrip_ros.errors import ConfigError
@@ -111,8 +106,7 @@ class ForceControllerNode(Node):
         self.loop_priority = 0                   # SCHED_FIFO priority in force (0: normal)
         self.latencies = rules.Recent()          # sample receipt to command written, s
         self._fault_reported = None
-        self.steal = StealMeter()       # sampled with each health check
-        self.fault_steal = 0.0           # s of host steal just before the latest fault
+        self.steal = StealMeter()       # the host's, sampled with each health check
         self._state_pub = self.create_publisher(JointState, '~/state', qos_profile_sensor_data)
         self._state_msg = JointState(name=list(rules.STATE_NAMES))
         self._fault_pub = self.create_publisher(String, '~/fault', LATCHED)
@@ -146,9 +140,8 @@ class ForceControllerNode(Node):
             f'force loop on {self.port} (motor {p["motor_id"]}), force from {p["force_topic"]} '
             f'({p["axis"]}), {p["rate"]:g} Hz, disabled until ~/enable')
         self.motor.reader.start()
-        # The loop thread shares the interpreter lock with the executor's: by default a thread
-        # that wants it may wait 5 ms for a busy holder, over twice the loop period. Ask for a
-        # hand-over every 0.2 ms instead (process-wide; a control process wants it anyway).
+        # The loop shares the interpreter lock with the events thread: a hand-over every 0.2 ms,
+        # not Python's 5 ms, over twice the period (process-wide, as a control process wants).
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         self._events_thread = ExecutorThread(self, f'{self.get_name()}-events', self._stop,
                                              priority=self.process_priority,
@@ -230,8 +223,7 @@ class ForceControllerNode(Node):
         if message := rules.estop_unreachable(topic, best_effort, policy):
             self.get_logger().error(message)
 
-    def _on_enable(self, request: SetBool.Request, response: SetBool.Response
-                   ) -> SetBool.Response:
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         with self._lock:
             if request.data:
                 response.success, response.message = self.arming.enable(
@@ -260,11 +252,10 @@ class ForceControllerNode(Node):
 
     def _run(self) -> None:
         name_os_thread()
-        refused = use_fifo_priority(self._p['loop_priority'])
-        self.loop_priority = 0 if refused else self._p['loop_priority']
-        if refused:
+        if refused := use_fifo_priority(self._p['loop_priority']):
             self.get_logger().warning(f'loop_priority {self._p["loop_priority"]}: {refused}; '
                                       'the loop runs at normal priority')
+        self.loop_priority = 0 if refused else self._p['loop_priority']
         rules.run_loop(rules.TickSchedule(self._p['rate'], time.monotonic()), self._stop,
                        self._take_inputs, self._commanded, self._step, self._loop_failed,
                        self.period_errors.add)
@@ -274,17 +265,16 @@ class ForceControllerNode(Node):
         return commanded
 
     def _loop_failed(self, exc: Exception, in_step: bool) -> None:
-        # Lost inputs at the shutdown are the shutdown: until the node is destroyed (zero
-        # written) the loop ticks on its last data, and trips once that is stale.
+        # Lost inputs at the shutdown are the shutdown: the loop ticks on, tripping when stale.
         if in_step or self.context.ok():
             self._internal_error(exc)
         if in_step:
             self._write(0.0, armed=False)  # a bug must still leave the motor at zero
 
     def _step(self, woken_by_sample: bool) -> None:
-        # The inputs again, right before judging the data's age (not under the lock: an e-stop
-        # taken here takes it): a thread that held the interpreter lock since the wait (a
-        # service answer, up to 100 ms) must not leave the step judging an older sample.
+        # The inputs again, right before judging their age (not under the lock, which an
+        # e-stop taken here takes): a thread that held the interpreter lock since the wait must
+        # not leave the step judging an older sample.
         self._take_newest()
         # Decide and write under the lock: a disable or an e-stop that returns between the
         # two must not see the old command written after it.
@@ -296,8 +286,7 @@ class ForceControllerNode(Node):
             self.latencies.add((time.monotonic_ns() - self._received_ns) * 1e-9)
         # One message, refilled: building a JointState costs twice what filling one does.
         state = self._state_msg
-        state.header.stamp.sec, state.header.stamp.nanosec = divmod(time.time_ns(),
-                                                                    1_000_000_000)
+        state.header.stamp.sec, state.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
         state.position = rules.state_values(out, self._setpoint, self._sample)
         self._state_pub.publish(state)
         if out.fault != self._fault_reported:
@@ -308,14 +297,9 @@ class ForceControllerNode(Node):
             self.arming.lose_link()  # an armed command that did not go out: stop, and say so
 
     def _publish_fault(self) -> None:
-        fault = self.loop.fault
-        self._fault_reported = fault
-        # A trip in a virtual machine whose host just stopped a CPU says so: the data was as
-        # stale as the loop found it (the trip was right), but no fix of ours would have helped.
-        # Over the stale timeout before it, and up to one health check more.
-        window = self.loop.safety.stale_timeout + DIAGNOSTICS_CHECK
-        self.fault_steal = self.steal.stolen(window) if fault else 0.0
-        text = fault + steal_note(self.fault_steal) if fault else fault
+        fault = self._fault_reported = self.loop.fault
+        # With the host's steal over the stale timeout before it, and one health check more.
+        text = self.steal.annotate(fault, self.loop.safety.stale_timeout + DIAGNOSTICS_CHECK)
         self._fault_pub.publish(String(data=text))
         if fault:
             self.get_logger().error(f'force loop fault: {text}; command zero until re-enabled')
@@ -333,8 +317,7 @@ class ForceControllerNode(Node):
             self.loop, self.motor, self.period_errors, self.loop_priority,
             time.time() - sample[0] if sample else None, self.setpoints_clamped,
             self.internal_errors)
-        values.update(host_steal_ms=round(self.steal.stolen(1.0, refresh=False) * 1e3),
-                      fault_host_steal_ms=round(self.fault_steal * 1e3))
+        values.update(self.steal.values())
         msg = DiagnosticArray(header=conversions.header(self.get_clock().now().nanoseconds, ''))
         msg.status.append(conversions.diagnostic_status(name, self.port, bytes([level]), text,
                                                         values))

@@ -151,3 +151,15 @@ def test_the_steal_note_names_the_stall_only_past_its_threshold():
     assert realtime.steal_note(0.005) == ''
     note = realtime.steal_note(0.1)
     assert '100 ms' in note and 'steal' in note and note.startswith('; ')
+
+
+def test_a_fault_is_annotated_with_the_steal_before_it_and_diagnostics_give_both_figures():
+    now = [0.0]
+    steal = [[1.0, 2.0]]
+    meter = realtime.StealMeter(read=lambda: list(steal[0]), clock=lambda: now[0])
+    meter.sample()
+    now[0], steal[0] = 0.2, [1.0, 2.06]
+    text = meter.annotate('force data stale: 0.101 s old', 0.15)
+    assert text.startswith('force data stale: 0.101 s old; meanwhile the host took 60 ms')
+    assert meter.values() == {'host_steal_ms': 60, 'fault_host_steal_ms': 60}
+    assert meter.annotate('', 0.15) == '' and meter.at_fault == 0.0   # cleared: no fault

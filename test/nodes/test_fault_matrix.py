@@ -203,8 +203,10 @@ class Probe:
     def close(self) -> None:
         """Stop spinning and destroy the node."""
         self._closing.set()
-        self.executor.shutdown()
+        # The spin ends first: an executor shut down under a spin_once in flight lets that one
+        # fail on the guard condition it just destroyed (an unhandled-thread warning).
         self.thread.join(timeout=5)
+        self.executor.shutdown()
         self.node.destroy_node()
 
 
