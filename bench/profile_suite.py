@@ -3,9 +3,10 @@
 ``.venv/bin/python bench/profile_suite.py`` runs the trial on the fake rig and, from the
 trial's set_grasp event on, takes every thread's CPU time of every node from
 ``/proc/<pid>/task/*/stat`` over ``--seconds`` (default 10). It prints one line per node, its
-threads by their kernel names (``loop``, ``events``, ``acks``, ``serial``, ``recorder``: the
-project names each thread it starts, softgrip_ros/threads.py; ``dds.*`` are Fast DDS's own,
-``python`` the executor's C++ timer thread or the main thread).
+threads by their kernel names (``loop``, ``events``, ``acks``, ``serial``, ``recorder``,
+``runner``, ``rig``: the project names the threads that run all along,
+softgrip_ros/threads.py; ``dds.*`` are Fast DDS's own, ``python`` the main thread or an
+executor's C++ timer thread). A thread that starts during the window counts from its start.
 
 ``--py-spy NODE`` also samples that node's Python stacks over the same window with py-spy (a
 separate tool, ``pip install py-spy``; it needs ptrace, so root or
@@ -61,7 +62,7 @@ def profile(processes: dict[str, int], seconds: float) -> dict[str, dict[str, fl
     for name, pid in processes.items():
         per_thread: Counter = Counter()
         for key, spent in thread_times(pid).items():
-            per_thread[key[1]] += (spent - before[name].get(key, spent)) / seconds
+            per_thread[key[1]] += (spent - before[name].get(key, 0.0)) / seconds
         cores[name] = dict(per_thread.most_common())
     return cores
 
@@ -98,6 +99,7 @@ def run(seconds: float, spy: str | None) -> int:
             [sys.executable, '-m', 'softgrip_ros.cli', 'trial', 'run', '4.1', '--fake',
              '--out', str(Path(tmp) / 'trial')], env=env, stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE, text=True)
+        profiled = False
         try:
             deadline = time.monotonic() + 120
             while not listener.measuring.is_set() and trial.poll() is None:
@@ -118,7 +120,10 @@ def run(seconds: float, spy: str | None) -> int:
             if spied is not None:
                 spied.wait(timeout=seconds + 60)
             top = own_samples(raw) if spied is not None else []
+            profiled = True
         finally:
+            if not profiled:
+                trial.terminate()   # an early return: the trial is not waited out
             trial.wait(timeout=600)
             listener.close()
     total = sum(sum(t.values()) for n, t in cores.items() if n != 'fake_rig')

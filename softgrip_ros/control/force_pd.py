@@ -38,6 +38,9 @@ from typing import Any
 from softgrip_ros.errors import ConfigError
 from softgrip_ros.parameters import Param, check_values, defaults
 
+#: How a fault for force data older than stale_timeout begins.
+STALE_FAULT = 'force data stale'
+
 #: A sample stamped more than this ahead of the loop's clock is "in the future" (clocks of one
 #: machine agree far better; a bigger lead is a wrong clock or a corrupt stamp).
 FUTURE_TOLERANCE = 0.002  # s
@@ -246,7 +249,7 @@ class ForceLoop:
         if stamp > now + FUTURE_TOLERANCE:
             return f'force sample stamped {stamp - now:.3f} s in the future'
         if now - stamp > self.safety.stale_timeout:
-            return (f'force data stale: {now - stamp:.3f} s old (stale_timeout '
+            return (f'{STALE_FAULT}: {now - stamp:.3f} s old (stale_timeout '
                     f'{self.safety.stale_timeout:g} s)')
         if not math.isfinite(measured):
             return f'non-finite force measurement {measured!r}'

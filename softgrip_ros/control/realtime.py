@@ -22,6 +22,8 @@ import gc
 import os
 import time
 
+from softgrip_ros.control.force_pd import STALE_FAULT
+
 try:
     import resource
 except ImportError:  # not on every platform: then the limit is simply not named
@@ -115,7 +117,11 @@ def read_steal() -> list[float] | None:
     """
     try:
         with open('/proc/stat') as stat:
-            lines = [line.split() for line in stat if line.startswith('cpu')]
+            lines = []
+            for line in stat:   # the cpu lines come first; the rest (interrupts) is long
+                if not line.startswith('cpu'):
+                    break
+                lines.append(line.split())
         tick = os.sysconf('SC_CLK_TCK')
     except (OSError, ValueError, AttributeError):
         return None
@@ -131,9 +137,12 @@ class StealMeter:
     """How much time the host took from any one of this machine's CPUs lately; see the module.
 
     :meth:`sample` records each CPU's steal so far (call it a few times a second);
-    :meth:`stolen` is the most any one CPU lost between the newest sample and the newest one at
-    least ``window_s`` older, both taken now if ``refresh``. Where the platform reports no steal
-    (bare metal, not Linux) it is always 0. Samples from several threads are safe: a deque.
+    :meth:`stolen` is the most any one CPU lost between the newest sample (taken now if
+    ``refresh``) and the newest one at least ``window_s`` older: a span of ``window_s`` plus up
+    to one sampling period. Where that older sample is over twice ``window_s`` old (the
+    sampling thread was held up) the figure would cover far more than asked, and it is 0:
+    unknown. Where the platform reports no steal (bare metal, not Linux) it is always 0.
+    Samples from several threads are safe: a deque, read in time order.
     """
 
     def __init__(self, read: Callable[[], list[float] | None] = read_steal,
@@ -153,23 +162,29 @@ class StealMeter:
         """Return the most steal (s) of any one CPU over about the last ``window_s``."""
         if refresh:
             self.sample()
-        samples = list(self._samples)
+        samples = sorted(self._samples, key=lambda sample: sample[0])
         if len(samples) < 2:
             return 0.0
         newest_at, newest = samples[-1]
-        older = [steal for at, steal in samples if at <= newest_at - window_s]
-        oldest = older[-1] if older else samples[0][1]
+        older = [(at, steal) for at, steal in samples if at <= newest_at - window_s]
+        if older and newest_at - older[-1][0] > 2.0 * window_s:
+            return 0.0
+        oldest = older[-1][1] if older else samples[0][1]
         return max((now - then for now, then in zip(newest, oldest)), default=0.0)
 
-    def annotate(self, fault: str, window_s: float) -> str:
-        """Return ``fault`` with the steal of the last ``window_s`` named; '' (no fault) stays.
+    def annotate(self, fault: str, stale_timeout_s: float, period_s: float) -> str:
+        """Return a stale-data ``fault`` with the host's steal named, when that explains it.
 
-        A trip in a virtual machine whose host just took a CPU says so: the data was as stale
-        as the loop found it, and the trip was right, but no fix in the suite would have
-        helped. The steal is kept as :attr:`at_fault`.
+        A stale trip in a virtual machine whose host just took a CPU says so: the data was as
+        stale as the loop found it, and the trip was right, but no fix in the suite would have
+        helped. The steal is over the stale timeout before the fault and up to two sampling
+        periods ``period_s`` more; it is named from half the stale timeout on, which the
+        host's ordinary steal (a few percent here) does not reach. Other faults, and '' (no
+        fault), come back as they are. The steal is kept as :attr:`at_fault` (0 for those).
         """
-        self.at_fault = self.stolen(window_s) if fault else 0.0
-        return fault + steal_note(self.at_fault) if fault else fault
+        stale = fault.startswith(STALE_FAULT)
+        self.at_fault = self.stolen(stale_timeout_s + period_s) if stale else 0.0
+        return fault + steal_note(self.at_fault, stale_timeout_s / 2.0) if stale else fault
 
     def values(self) -> dict[str, int]:
         """Return, for diagnostics, the steal of the last second and at the latest fault (ms)."""
@@ -182,4 +197,4 @@ def steal_note(stolen_s: float, threshold_s: float = 0.01) -> str:
     if stolen_s < threshold_s:
         return ''
     return (f'; meanwhile the host took {stolen_s * 1e3:.0f} ms from one of this virtual '
-            "machine's CPUs (steal): the computer was held up, not the sensor")
+            "machine's CPUs (steal): likely the computer was held up, not the sensor")

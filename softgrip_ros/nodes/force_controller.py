@@ -298,8 +298,8 @@ class ForceControllerNode(Node):
 
     def _publish_fault(self) -> None:
         fault = self._fault_reported = self.loop.fault
-        # With the host's steal over the stale timeout before it, and one health check more.
-        text = self.steal.annotate(fault, self.loop.safety.stale_timeout + DIAGNOSTICS_CHECK)
+        # A stale trip names the host's steal before it (docs/FORCE_CONTROL.md).
+        text = self.steal.annotate(fault, self.loop.safety.stale_timeout, DIAGNOSTICS_CHECK)
         self._fault_pub.publish(String(data=text))
         if fault:
             self.get_logger().error(f'force loop fault: {text}; command zero until re-enabled')

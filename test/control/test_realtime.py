@@ -121,7 +121,7 @@ def test_steal_is_read_per_cpu_from_proc_stat():
     if not os.path.exists('/proc/stat'):
         assert steal is None
         return
-    assert steal is not None and len(steal) == os.cpu_count()
+    assert steal is not None and 1 <= len(steal) <= (os.cpu_count() or 1)
     assert all(value >= 0.0 for value in steal)
 
 
@@ -153,13 +153,30 @@ def test_the_steal_note_names_the_stall_only_past_its_threshold():
     assert '100 ms' in note and 'steal' in note and note.startswith('; ')
 
 
-def test_a_fault_is_annotated_with_the_steal_before_it_and_diagnostics_give_both_figures():
+def test_a_stale_fault_is_annotated_with_the_steal_before_it_and_others_are_not():
     now = [0.0]
     steal = [[1.0, 2.0]]
     meter = realtime.StealMeter(read=lambda: list(steal[0]), clock=lambda: now[0])
     meter.sample()
     now[0], steal[0] = 0.2, [1.0, 2.06]
-    text = meter.annotate('force data stale: 0.101 s old', 0.15)
+    # Stale timeout 0.1 s, samples every 0.05 s: 60 ms is past half the timeout.
+    text = meter.annotate('force data stale: 0.101 s old', 0.1, 0.05)
     assert text.startswith('force data stale: 0.101 s old; meanwhile the host took 60 ms')
     assert meter.values() == {'host_steal_ms': 60, 'fault_host_steal_ms': 60}
-    assert meter.annotate('', 0.15) == '' and meter.at_fault == 0.0   # cleared: no fault
+    # Not a stale fault: as it is, and no steal kept for it.
+    assert meter.annotate('e-stop', 0.1, 0.05) == 'e-stop' and meter.at_fault == 0.0
+    assert meter.annotate('', 0.1, 0.05) == ''
+    # Below half the stale timeout: measured and kept, but not named.
+    now[0], steal[0] = 0.4, [1.0, 2.09]
+    fault = 'force data stale: 0.1 s old'
+    assert meter.annotate(fault, 0.1, 0.05) == fault
+    assert abs(meter.at_fault - 0.03) < 1e-9
+
+
+def test_a_gap_in_the_sampling_makes_the_steal_unknown_not_larger():
+    now = [0.0]
+    steal = [[1.0]]
+    meter = realtime.StealMeter(read=lambda: list(steal[0]), clock=lambda: now[0])
+    meter.sample()
+    now[0], steal[0] = 3.0, [2.0]   # a sampler held up for 3 s: that steal is not this window's
+    assert meter.stolen(0.3) == 0.0

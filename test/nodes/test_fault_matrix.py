@@ -26,6 +26,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -357,10 +358,10 @@ def test_fault(rig, row):
             _run_row(rig, row)
             return
         except AssertionError:
-            stall = _host_stall(rig.probe, tripped_before)
+            stall = _host_stall(rig.probe, tripped_before, row.zeroed)
             if not stall or attempt == HOST_RETRIES:
                 raise
-            print(f'{row.id}: run again: {stall}')
+            warnings.warn(f'{row.id}: run again: {stall}', stacklevel=1)
 
 
 #: How often test_fault runs a row again after a trip the host's steal explains.
@@ -372,14 +373,21 @@ def _trip_counts(probe: Probe) -> dict[str, int]:
             for key in CONTROLLERS if STATUS[key] in probe.latest}
 
 
-def _host_stall(probe: Probe, tripped_before: dict[str, int]) -> str:
-    """Say which loop tripped since ``tripped_before`` while the host held the machine, or ''."""
+def _host_stall(probe: Probe, tripped_before: dict[str, int], zeroed: tuple[str, ...]) -> str:
+    """Say which loop, not one the row trips, went stale while the host held the machine, or ''.
+
+    Only a stale trip the controller itself put down to the host's steal counts, and only of a
+    loop whose force path the row leaves alone: in the rows that break a path, the trip is the
+    row's own, and a failure there is the row's to explain.
+    """
     # A trip's diagnostics go out within a health check (0.2 s) of it: wait for them a little.
     wait_for(lambda: any(v > tripped_before.get(k, 0) for k, v in _trip_counts(probe).items()),
              1.5)
     for key in CONTROLLERS:
         seen = probe.latest.get(STATUS[key])
-        if seen is None or int(seen.values.get('trips', 0)) <= tripped_before.get(key, 0):
+        if (key in zeroed or seen is None
+                or int(seen.values.get('trips', 0)) <= tripped_before.get(key, 0)
+                or not str(seen.values.get('fault', '')).startswith('force data stale')):
             continue
         steal_ms = int(seen.values.get('fault_host_steal_ms', 0))
         if steal_ms >= HOST_STALL_MS:
@@ -388,7 +396,8 @@ def _host_stall(probe: Probe, tripped_before: dict[str, int]) -> str:
     return ''
 
 
-#: Steal (ms, one CPU) that explains a stale trip: half the 0.1 s stale timeout.
+#: Steal (ms, one CPU) that explains a stale trip: half the 0.1 s stale timeout, as the
+#: controller's own note has it (over the timeout and up to two health checks before the trip).
 HOST_STALL_MS = 50
 
 
