@@ -518,7 +518,9 @@ def test_a_frozen_load_cell_process_zeroes_its_motor_within_stale_timeout_and_a_
             held = [c for t, c in states if t > frozen + 0.3]
         finally:
             process.send_signal(signal.SIGCONT)
-        last = max(samples)
+        # The last sample from before the freeze: once thawed, the reader's new ones may reach
+        # the probe before this line (seen on a loaded machine), and are not the ones aged.
+        last = max(t for t in samples if t <= frozen)
         first_zero = next(t for t, c in states if t > last and c == 0.0)
         deadline = last + params['stale_timeout']
         past = [(t - last, c) for t, c in states if t >= deadline]
