@@ -16,7 +16,6 @@ from std_srvs.srv import Trigger
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.errors import SoftgripError
-from softgrip_ros.nodes._common import spin_until
 from softgrip_ros.nodes.fake_rig import FakeRigNode
 
 from support.waiting import wait_for
@@ -30,13 +29,11 @@ def running(ros, tmp_path):
     executor = SingleThreadedExecutor(context=ros)
     executor.add_node(node)
     executor.add_node(probe)
-    stop = threading.Event()   # the spin ends before the executor shuts down
-    spinner = threading.Thread(target=spin_until, args=(executor, ros, stop), daemon=True)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     yield node, probe, tmp_path
-    stop.set()
-    spinner.join(timeout=5)
     executor.shutdown()
+    spinner.join(timeout=5)
     probe.destroy_node()
     node.destroy_node()
 

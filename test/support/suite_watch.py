@@ -13,8 +13,6 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
-from softgrip_ros.nodes._common import spin_until
-
 from support.waiting import wait_for
 
 #: A protocol of three F1 steps: a trial in well under a minute.
@@ -51,9 +49,7 @@ class MotorWatch:
                         for name in ('grasp_force_controller', 'push_force_controller')}
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self._stop = threading.Event()   # the spin ends before the executor shuts down
-        self.thread = threading.Thread(target=spin_until, args=(self.executor, context,
-                                                                self._stop), daemon=True)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
 
     def _on(self, message: JointState) -> None:
@@ -66,7 +62,6 @@ class MotorWatch:
                 wait_for(future.done, 5)
 
     def close(self) -> None:
-        self._stop.set()
-        self.thread.join(timeout=5)
         self.executor.shutdown()
+        self.thread.join(timeout=5)
         self.node.destroy_node()
