@@ -42,6 +42,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 import yaml
 
+from softgrip_ros.control.force_pd import STALE_FAULT
 from softgrip_ros.resources import config_file
 from softgrip_ros.trials.bag import bag_counts, read_bag, typestore
 from softgrip_ros.trials.suite import FakeSuite
@@ -387,7 +388,7 @@ def _host_stall(probe: Probe, tripped_before: dict[str, int], zeroed: tuple[str,
         seen = probe.latest.get(STATUS[key])
         if (key in zeroed or seen is None
                 or int(seen.values.get('trips', 0)) <= tripped_before.get(key, 0)
-                or not str(seen.values.get('fault', '')).startswith('force data stale')):
+                or not str(seen.values.get('fault', '')).startswith(STALE_FAULT)):
             continue
         steal_ms = int(seen.values.get('fault_host_steal_ms', 0))
         if steal_ms >= HOST_STALL_MS:
