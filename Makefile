@@ -6,7 +6,7 @@ VENV := .venv
 STAMP := $(VENV)/.softgrip-installed
 BIN := $(VENV)/bin
 
-.PHONY: all venv demo test lint pytest unit system bench soak fuzz build clean
+.PHONY: all venv demo test lint pytest unit system bench soak fuzz build firmware flash clean
 MINUTES ?= 30
 STREAMS ?= 100000
 EXAMPLES ?= 2000
@@ -22,7 +22,7 @@ demo: $(STAMP)
 	@$(BIN)/softgrip demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check softgrip_ros test bench tools setup.py
+	$(BIN)/ruff check softgrip_ros test bench tools firmware setup.py
 
 pytest: $(STAMP)
 	$(BIN)/python -m pytest
@@ -55,5 +55,14 @@ fuzz: $(STAMP)
 build: $(STAMP)
 	$(BIN)/colcon build --base-paths .
 
+# The rig's boards (docs/FIRMWARE.md): the three sketches with their flash and RAM use, and
+# one flashed with avrdude (SKETCH=load_cell_board|motor_driver_board|imu_bridge, PORT=...,
+# BOARD=uno or nano). Debian packages only: arduino-mk arduino-core-avr gcc-avr avr-libc avrdude.
+firmware:
+	@$(MAKE) --no-print-directory -C firmware
+
+flash:
+	@$(MAKE) --no-print-directory -C firmware flash SKETCH=$(SKETCH) PORT=$(PORT)
+
 clean:
-	rm -rf $(VENV) build install log .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) build install log .pytest_cache .ruff_cache .hypothesis firmware/build

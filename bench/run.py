@@ -29,6 +29,7 @@ import bench_busy  # noqa: E402
 import bench_dashboard  # noqa: E402
 import bench_estimator  # noqa: E402
 import bench_fake_rig  # noqa: E402
+import bench_firmware  # noqa: E402
 import bench_force_controller  # noqa: E402
 import bench_graph  # noqa: E402
 import bench_imu  # noqa: E402
@@ -46,7 +47,7 @@ BENCHES = {
     'imu': bench_imu, 'load_cell': bench_load_cell, 'force_controller': bench_force_controller,
     'estimator': bench_estimator, 'dashboard': bench_dashboard,
     'slow_clients': bench_slow_clients, 'suite': bench_suite,
-    'graph': bench_graph, 'stop': bench_stop, 'busy': bench_busy,
+    'graph': bench_graph, 'stop': bench_stop, 'busy': bench_busy, 'firmware': bench_firmware,
 }
 RESULTS = HERE / 'results.json'
 MARKDOWN = HERE / 'results.md'

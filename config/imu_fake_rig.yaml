@@ -5,7 +5,7 @@
     transport: serial
     port: ''                  # empty: <the fake rig's default run directory>/imu
     protocol: binary
-    baud: 460800
+    baud: 500000
     latency: 0.0              # s: no USB on a pty
     rate: 1000.0              # what the board samples at: used for diagnostics
     dlpf: 3

@@ -23,7 +23,8 @@ from softgrip_ros.parameters import Param
 MOTOR_PARAMETERS = (
     Param('motor_port', 'fake_rig:motor_grasp', "the motor driver's serial device; "
           "fake_rig:<name> is the fake rig's port", read_only=True),
-    Param('baud', 460800, 'serial baud rate', low=9600, high=4_000_000, read_only=True),
+    Param('baud', 500000, 'serial baud rate (our firmware: 500000)', low=9600, high=4_000_000,
+          read_only=True),
     Param('motor_id', 0, 'the motor number on its driver board', low=0, high=255,
           read_only=True),
     Param('command_timeout_ms', 100, 'the driver zeroes the motor after this long without a '
@@ -62,6 +63,8 @@ class Motor:
         self.commands_written = 0
         self.write_failures = 0
         self.acks = 0
+        #: The board's heartbeats and error reports (set its ``warn`` to hear an old firmware).
+        self.device = protocol.DecoderStats()
         self.last_command = protocol.MotorCommand(self.motor_id, False, 0.0,
                                                   self.command_timeout_ms)
         # A short write timeout: a driver that stops reading must not stall the loop thread
@@ -77,7 +80,11 @@ class Motor:
                                    name=f'{name}-acks', pause=ACK_READ_PAUSE)
 
     def _on_acks(self, frames: list[protocol.Frame], arrival_ns: int) -> None:
-        self.acks += sum(isinstance(f.message, protocol.MotorAck) for f in frames)
+        for frame in frames:
+            if isinstance(frame.message, protocol.MotorAck):
+                self.acks += 1
+            elif frame.message is not None:
+                self.device.note(frame.message)
 
     def write(self, command_n: float, armed: bool) -> bool:
         """Write one command of ``command_n`` N; return False when an armed one did not go out.
@@ -97,7 +104,10 @@ class Motor:
         """Return the link's and the commands' counts for diagnostics."""
         return {'link': self.link.state.value, 'commands_written': self.commands_written,
                 'write_failures': self.write_failures, 'acks': self.acks,
-                'last_drive': self.last_command.drive}
+                'last_drive': self.last_command.drive,
+                'firmware_version': self.device.firmware_version,
+                'device_errors': self.device.device_errors,
+                'last_device_error': self.device.last_device_error}
 
     def close(self) -> None:
         """Stop the acknowledgement reader and close the link."""

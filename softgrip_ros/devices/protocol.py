@@ -22,7 +22,8 @@ Binary frame, little-endian::
 from __future__ import annotations
 
 import binascii
-from dataclasses import dataclass, fields
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
 import math
 import re
 import struct
@@ -38,6 +39,11 @@ CRC = struct.Struct('<H')
 OVERHEAD = HEADER_SIZE + CRC.size  # 13
 MAX_PAYLOAD = 64
 MAX_FRAME = OVERHEAD + MAX_PAYLOAD
+#: ERROR codes (docs/PROTOCOL.md), as diagnostics name them.
+ERROR_CODES = {1: 'I2C failure', 2: 'HX711 stopped converting', 3: 'command for an unknown motor',
+               4: 'frames rejected', 5: 'reset by its watchdog'}
+#: The oldest board firmware (its HEARTBEAT's version) these drivers support.
+OLDEST_FIRMWARE = 1
 CRC_INIT = 0xFFFF
 SEQ_MODULO = 1 << 16
 #: A sequence number at most this far behind the last is a replay; further back, a restart.
@@ -285,21 +291,42 @@ class ParserStats:
 
 @dataclass
 class DecoderStats:
-    """What a driver's decoder saw in its frames besides its samples; running counts."""
+    """What a driver's decoder saw in its frames besides its samples; running counts.
+
+    ``warn``, when set, hears one line each time a board's heartbeats show a firmware version
+    older than :data:`OLDEST_FIRMWARE` (from the reader thread).
+    """
 
     samples: int = 0
     heartbeats: int = 0
     device_errors: int = 0
     missing_channel: int = 0
     last_device_error: str = ''
+    firmware_version: int | None = None
+    warn: Callable[[str], None] | None = field(default=None, repr=False, compare=False)
 
     def note(self, message: Message) -> None:
         """Count a frame that is not a sample: a heartbeat or the device's error report."""
         if isinstance(message, ErrorReport):
             self.device_errors += 1
-            self.last_device_error = f'device error code {message.code}, detail {message.detail}'
+            what = ERROR_CODES.get(message.code, 'unknown code')
+            self.last_device_error = (f'device error code {message.code} ({what}), '
+                                      f'detail {message.detail}')
         elif isinstance(message, Heartbeat):
             self.heartbeats += 1
+            if message.firmware_version != self.firmware_version:
+                self.firmware_version = message.firmware_version
+                line = firmware_warning(message.firmware_version)
+                if line and self.warn is not None:
+                    self.warn(line)
+
+
+def firmware_warning(version: int) -> str | None:
+    """Return the one line that says a board's firmware ``version`` is too old, or None."""
+    if version >= OLDEST_FIRMWARE:
+        return None
+    return (f'the board runs firmware version {version}, older than the oldest these drivers '
+            f'support ({OLDEST_FIRMWARE}): flash it again from firmware/ (docs/FIRMWARE.md)')
 
 
 class BootWatch:

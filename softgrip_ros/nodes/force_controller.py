@@ -93,11 +93,11 @@ class ForceControllerNode(Node):
         self._lock = threading.Lock()  # the loop's one owner at a time: thread or service
         self.motor = Motor(resolve_port(p['motor_port']), p, self.get_name(), self._link_state)
         self.port, self.link = self.motor.port, self.motor.link
+        self.motor.device.warn = self.get_logger().warning  # a board's too-old firmware
         self._sample: tuple[float, float] | None = None
         self._received_ns = 0
         self._setpoint = p['setpoint']
-        # Set by the events thread's callbacks (a setpoint, the e-stop's second path), with a
-        # wake of the loop: it steps at once. Force samples and the e-stop the loop takes itself.
+        # Set by the events thread (a setpoint, the e-stop's second path): the loop steps at once.
         self._command_fresh = False
         self._stop = threading.Event()
         self.internal_errors = 0

@@ -62,7 +62,7 @@ PARAMETERS = CHIP_PARAMETERS + FILTER_PARAMETERS + (
           'value is refused unless listed)', **_FIXED),
     Param('port', '', "serial device of the microcontroller; fake_rig:<name> is the fake rig's "
           'port in its default run directory (empty: fake_rig:imu)', **_FIXED),
-    Param('baud', 460800, 'serial baud rate', 9600, 4_000_000, **_FIXED),
+    Param('baud', 500000, 'serial baud rate (our firmware: 500000)', 9600, 4_000_000, **_FIXED),
     Param('protocol', 'binary', 'what the serial device speaks', choices=protocol.PROTOCOLS,
           **_FIXED),
     Param('ascii_timestamp', True, "ASCII lines start with the device's micros()", **_FIXED),
@@ -198,6 +198,7 @@ class ImuDriverNode(SensorNode):
             decoder = self._decoder = ImuFrameDecoder(
                 self.config, p['latency'],
                 device_timestamps=p['protocol'] == 'binary' or p['ascii_timestamp'])
+            decoder.stats.warn = self.get_logger().warning
             link = DeviceLink(lambda: SerialPort(port, p['baud'], timeout=0.05),
                               backoff=backoff, on_state=self._link_state)
             parser = protocol.make_parser(p['protocol'], ascii_kind='imu',
@@ -330,6 +331,8 @@ class ImuDriverNode(SensorNode):
         else:
             values.update(self.reader.parser.stats.as_dict())
             values.update(device_errors=self._decoder.stats.device_errors,
+                          last_device_error=self._decoder.stats.last_device_error,
+                          firmware_version=self._decoder.stats.firmware_version,
                           stamp_source=self._decoder.clock.source)
         values['sample_age_s'] = 'never' if last is None else round(last, 3)
         self.publish_health('softgrip imu_driver', self.hardware_id, level, text, values)

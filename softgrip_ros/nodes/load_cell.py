@@ -50,7 +50,7 @@ _FIXED = {'read_only': True}
 PARAMETERS = (
     Param('port', 'fake_rig:load_cell_grasp', "serial device of the cell's microcontroller; "
           "fake_rig:<name> is the fake rig's port", **_FIXED),
-    Param('baud', 460800, 'serial baud rate', 9600, 4_000_000, **_FIXED),
+    Param('baud', 500000, 'serial baud rate (our firmware: 500000)', 9600, 4_000_000, **_FIXED),
     Param('protocol', 'binary', 'what the device speaks', choices=protocol.PROTOCOLS,
           **_FIXED),
     Param('ascii_timestamp', True, "ASCII lines start with the device's micros()", **_FIXED),
@@ -101,6 +101,7 @@ class LoadCellNode(SensorNode):
         self.decoder = LoadCellDecoder(p['channel'], p['latency'],
                                        p['protocol'] == 'binary' or p['ascii_timestamp'],
                                        p['rate'])
+        self.decoder.stats.warn = self.get_logger().warning
         self.filters = FilterSettings(p['median_window'], p['lowpass_cutoff'], p['rate'])
         self._force_pub = self.create_publisher(WrenchStamped, '~/force',
                                                 qos_profile_sensor_data)
@@ -202,6 +203,8 @@ class LoadCellNode(SensorNode):
             'filter_delay_s': round(self.filters.delay, 4),
             'stamp_source': self.decoder.clock.source,
             'device_errors': self.decoder.stats.device_errors,
+            'last_device_error': self.decoder.stats.last_device_error,
+            'firmware_version': self.decoder.stats.firmware_version,
             'missing_channel': self.decoder.stats.missing_channel,
             'reconnects': self.link.stats.opens, 'last_error': self.link.stats.last_error,
             'out_of_order_dropped': pipeline.order.dropped,

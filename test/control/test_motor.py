@@ -68,7 +68,24 @@ def test_each_write_is_one_counted_motor_command_with_the_drivers_timeout():
                         protocol.MotorCommand(0, False, 0.0, 100)]
     assert m.commands_written == 2 and m.last_command == commands[-1]
     assert m.values() == {'link': 'connected', 'commands_written': 2, 'write_failures': 0,
-                          'acks': 0, 'last_drive': 0.0}
+                          'acks': 0, 'last_drive': 0.0, 'firmware_version': None,
+                          'device_errors': 0, 'last_device_error': ''}
+
+
+def test_the_boards_acks_heartbeats_and_errors_are_counted_and_an_old_firmware_told():
+    m = motor()
+    told: list[str] = []
+    m.device.warn = told.append
+    stream = b''.join(protocol.encode(message, seq, 0) for seq, message in enumerate((
+        protocol.Heartbeat(protocol.Heartbeat.STATE_BOOT, 0, 0),
+        protocol.MotorAck(0, 1, protocol.MotorAck.STATUS_OK, 0.5),
+        protocol.ErrorReport(3, 1),
+        protocol.MotorAck(0, 2, protocol.MotorAck.STATUS_TIMEOUT_ZEROED, 0.0))))
+    m._on_acks(protocol.BinaryParser().feed(stream), 0)
+    values = m.values()
+    assert (values['acks'], values['firmware_version'], values['device_errors']) == (2, 0, 1)
+    assert 'unknown motor' in values['last_device_error']
+    assert len(told) == 1 and 'firmware version 0' in told[0]
 
 
 def test_an_armed_command_that_did_not_go_out_is_a_lost_link_an_unarmed_one_is_not():

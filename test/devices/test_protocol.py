@@ -322,3 +322,27 @@ def test_the_boot_watch_says_a_reboot_once_per_boot():
     boot, running = p.Heartbeat(0, 1, 0), p.Heartbeat(1, 1, 0)
     said = [watch.rebooted(m) for m in (boot, boot, running, running, boot, p.LoadCellRaw((1,)))]
     assert said == [True, False, False, False, True, False]
+
+
+def test_heartbeats_give_the_firmware_version_and_an_old_one_is_told_once_per_change():
+    told: list[str] = []
+    stats = p.DecoderStats(warn=told.append)
+    stats.note(p.Heartbeat(p.Heartbeat.STATE_RUNNING, p.OLDEST_FIRMWARE, 0))
+    assert stats.firmware_version == p.OLDEST_FIRMWARE and told == []
+    old = p.OLDEST_FIRMWARE - 1
+    for _ in range(3):
+        stats.note(p.Heartbeat(p.Heartbeat.STATE_RUNNING, old, 0))
+    assert stats.firmware_version == old
+    assert len(told) == 1 and '\n' not in told[0]
+    assert f'version {old}' in told[0] and f'({p.OLDEST_FIRMWARE})' in told[0]
+    assert p.firmware_warning(p.OLDEST_FIRMWARE + 1) is None
+
+
+def test_a_device_error_is_named_in_diagnostics():
+    stats = p.DecoderStats()
+    stats.note(p.ErrorReport(5, 8))
+    stats.note(p.ErrorReport(4, 3))
+    assert stats.device_errors == 2
+    assert stats.last_device_error == 'device error code 4 (frames rejected), detail 3'
+    stats.note(p.ErrorReport(99, 1))
+    assert 'unknown code' in stats.last_device_error
