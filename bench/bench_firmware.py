@@ -31,7 +31,7 @@ from softgrip_ros.devices.transport import SerialPort  # noqa: E402
 
 #: sketch: (harness options, the period its loop serves in us, what the period is)
 SKETCHES = {
-    'imu_bridge': (('--mpu6050', '0x68'), 1000.0, 'the 1 kHz IMU sample'),
+    'imu_bridge': (('--mpu6050', '0x68', '--mpu-int', '2'), 1000.0, 'the 1 kHz IMU sample'),
     'load_cell_board': (('--hx711', '2,3,5'), 12500.0, 'the 80 Hz HX711 conversion'),
     'motor_driver_board': ((), 2000.0, 'the 500 Hz motor command'),
 }

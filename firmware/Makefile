@@ -46,10 +46,13 @@ sketches: check-packages
 	$(call build_sketch,motor_driver_board,motor_driver_board)
 	$(call build_sketch,imu_bridge,imu_bridge)
 
-# Builds only the tests use: a two-cell load-cell board, and a motor board that hangs on
-# purpose 300 ms after its first armed command (the watchdog test).
+# Builds only the tests use: a two-cell load-cell board, a two-motor board (built, so that its
+# code compiles), and a motor board that hangs on purpose 300 ms after its first armed command
+# (the watchdog test).
 test-builds: check-packages
 	$(call build_sketch,load_cell_board,load_cell_board_2cells,CELL_COUNT=2)
+	$(call build_sketch,motor_driver_board,motor_driver_board_2motors,\
+	    SKETCH_FLAGS=-DMOTOR_COUNT=2)
 	$(call build_sketch,motor_driver_board,motor_driver_board_hang,\
 	    SKETCH_FLAGS=-DSOFTGRIP_TEST_HANG_MS=300)
 

@@ -5,15 +5,21 @@
  *   clock, DLPF_CFG 3 (44 Hz accel, 42 Hz gyro), 1 kHz (SMPLRT_DIV 0), +-250 deg/s, +-2 g.
  * - Samples go through the chip's FIFO (accel, temperature, gyro: 14 bytes, the order of
  *   registers 0x3B..0x48, which is IMU_RAW's payload as it is), so a loop pass that runs late
- *   loses nothing. Each sample is stamped with micros() when the FIFO count showed it, less a
- *   millisecond for every newer sample behind it in the FIFO.
+ *   loses nothing.
+ * - Stamps: the chip's INT line, wired to D2, pulses at every sample (DATA_RDY), and its
+ *   interrupt takes micros() then; the newest sample in the FIFO is stamped with that time,
+ *   and each older one a millisecond before the next. Without the INT wire, the newest sample
+ *   is stamped when the FIFO count showed it, which is up to a loop pass late.
  * - A FIFO that overflowed (or holds a partial sample) is reset and the samples lost are
  *   counted as dropped in the heartbeat.
  * - An I2C failure (no acknowledge, a short read, or the bus held past the Wire library's
- *   timeout) sends ERROR 1 with the running count of failures, turns the heartbeat state to
- *   fault, and the chip is set up again every 50 ms until it answers.
+ *   timeout), or a chip that answers but gives no sample for 10 ms (it has reset itself),
+ *   sends ERROR 1 with the running count of failures, turns the heartbeat state to fault, and
+ *   the chip is set up again every 50 ms until it answers. The samples an outage cost are
+ *   counted as dropped.
  *
- * Pins: SDA on A4, SCL on A5 (the Uno's and Nano's I2C pins), the MPU6050's AD0 low (0x68).
+ * Pins: SDA on A4, SCL on A5 (the Uno's and Nano's I2C pins), INT on D2, the MPU6050's AD0
+ * low (0x68).
  */
 #include <Wire.h>
 #include <avr/wdt.h>
@@ -27,6 +33,7 @@
 #define REG_GYRO_CONFIG 0x1B
 #define REG_ACCEL_CONFIG 0x1C
 #define REG_FIFO_EN 0x23
+#define REG_INT_ENABLE 0x38
 #define REG_USER_CTRL 0x6A
 #define REG_PWR_MGMT_1 0x6B
 #define REG_FIFO_COUNT_H 0x72
@@ -35,7 +42,11 @@
 #define WHO_AM_I_MPU6050 0x68
 #define FIFO_SIZE 1024
 #define SAMPLE_PERIOD_US 1000UL
+#define INT_PIN 2
 #define RETRY_US 50000UL
+/* No sample for this long from a chip that answers: it has reset itself (a brown-out wakes it
+ * asleep, with its FIFO off), so it is set up again. */
+#define SILENT_US 10000UL
 /* The Wire library's buffer is 32 bytes: two samples per read. */
 #define SAMPLES_PER_READ 2
 
@@ -43,6 +54,12 @@ static SoftgripBoard board;
 static bool chip_ready = false;
 static uint16_t i2c_failures = 0;
 static uint32_t next_retry_us = 0;
+static uint32_t last_sample_us = 0;
+/* Set by the DATA_RDY interrupt: how many samples the chip has taken, and when the last. */
+static volatile uint16_t samples_taken = 0;
+static volatile uint32_t last_sample_taken_us = 0;
+static bool in_outage = false;   /* the chip was streaming when it failed */
+static uint32_t outage_start_us = 0;
 
 static bool write_register(uint8_t reg, uint8_t value)
 {
@@ -77,11 +94,31 @@ static bool set_up_chip()
            && write_register(REG_FIFO_EN, 0)
            && write_register(REG_USER_CTRL, 0x04)     /* FIFO reset */
            && write_register(REG_FIFO_EN, 0xF8)       /* temperature, gyro x y z, accel */
+           && write_register(REG_INT_ENABLE, 0x01)    /* DATA_RDY on the INT line */
            && write_register(REG_USER_CTRL, 0x40);    /* FIFO on */
+}
+
+static void on_data_ready()
+{
+    last_sample_taken_us = micros();
+    samples_taken++;
+}
+
+/* Read how many samples the chip has taken, and when it took the last, as one pair. */
+static void samples_so_far(uint16_t *count, uint32_t *last_us)
+{
+    noInterrupts();
+    *count = samples_taken;
+    *last_us = last_sample_taken_us;
+    interrupts();
 }
 
 static void i2c_failed(uint32_t now)
 {
+    if (chip_ready) {
+        in_outage = true;   /* from here, its samples are lost: counted when it is back */
+        outage_start_us = now;
+    }
     i2c_failures++;
     chip_ready = false;
     board.state = SG_STATE_FAULT;
@@ -104,6 +141,8 @@ void setup()
     /* A bus held low by motor noise must not hang the loop: give up after 3 ms and reset
      * the TWI hardware; the watchdog (60 ms) is the last resort. */
     Wire.setWireTimeout(3000, true);
+    pinMode(INT_PIN, INPUT);
+    attachInterrupt(digitalPinToInterrupt(INT_PIN), on_data_ready, RISING);
     next_retry_us = micros();
 }
 
@@ -114,7 +153,12 @@ void loop()
     if (!chip_ready) {
         if ((int32_t)(now - next_retry_us) >= 0) {
             if (set_up_chip()) {
+                /* The samples the outage cost, one a millisecond. */
+                if (in_outage)
+                    board.dropped += (now - outage_start_us) / SAMPLE_PERIOD_US;
+                in_outage = false;
                 chip_ready = true;
+                last_sample_us = now;
                 board.state = SG_STATE_RUNNING;
             } else {
                 i2c_failed(now);
@@ -123,21 +167,36 @@ void loop()
         return;
     }
     uint8_t count_bytes[2];
+    uint16_t taken_before, taken_after;
+    uint32_t newest_us, unused_us;   /* only the count matters after the read */
+    samples_so_far(&taken_before, &newest_us);
     uint32_t seen_us = micros();
     if (!read_registers(REG_FIFO_COUNT_H, count_bytes, 2)) {
         i2c_failed(seen_us);
         return;
     }
+    samples_so_far(&taken_after, &unused_us);
+    if (taken_after != taken_before)
+        return;   /* a sample came while the count was read: it may or may not be in it */
+    /* The INT line's time for the newest sample, unless the line is not wired (never pulsed)
+     * or has stopped (its last pulse is older than a sample in the FIFO can be). */
+    if (newest_us == 0 || seen_us - newest_us > 2 * SAMPLE_PERIOD_US)
+        newest_us = seen_us;
     uint16_t count = ((uint16_t)count_bytes[0] << 8) | count_bytes[1];
-    if (count == 0)
-        return;
-    if (count % SG_IMU_PAYLOAD != 0 || count >= FIFO_SIZE) {
+    if (count >= FIFO_SIZE) {
         /* An overflow: the chip dropped its oldest bytes, so the stream is no longer aligned
          * to samples. */
         reset_fifo(count);
         return;
     }
+    /* A count read while the chip writes a sample may show part of it: take whole ones. */
     uint16_t waiting = count / SG_IMU_PAYLOAD;
+    if (waiting == 0) {
+        if (seen_us - last_sample_us > SILENT_US)
+            i2c_failed(seen_us);
+        return;
+    }
+    last_sample_us = seen_us;
     uint8_t take = waiting < SAMPLES_PER_READ ? waiting : SAMPLES_PER_READ;
     uint8_t data[SG_IMU_PAYLOAD * SAMPLES_PER_READ];
     if (!read_registers(REG_FIFO_R_W, data, SG_IMU_PAYLOAD * take)) {
@@ -145,9 +204,8 @@ void loop()
         return;
     }
     for (uint8_t i = 0; i < take; i++) {
-        /* The oldest sample comes first; the newest one in the FIFO was taken just before the
-         * count showed it. */
-        uint32_t stamp = seen_us - (uint32_t)(waiting - 1 - i) * SAMPLE_PERIOD_US;
+        /* The oldest sample comes first, a period before the next. */
+        uint32_t stamp = newest_us - (uint32_t)(waiting - 1 - i) * SAMPLE_PERIOD_US;
         board.send(SG_IMU_RAW, data + SG_IMU_PAYLOAD * i, SG_IMU_PAYLOAD, stamp);
     }
 }

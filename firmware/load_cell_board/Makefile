@@ -2,6 +2,6 @@
 # CELL_COUNT=2 builds the two-cell board.
 ARDUINO_LIBS = SoftgripProtocol
 ifdef CELL_COUNT
-SKETCH_FLAGS += -DCELL_COUNT=$(CELL_COUNT)
+override SKETCH_FLAGS += -DCELL_COUNT=$(CELL_COUNT)
 endif
 include ../sketch.mk

@@ -12,7 +12,8 @@
  * - A frame the serial buffer has no room for is dropped and counted in the heartbeat, never
  *   waited for: the next conversion matters more.
  *
- * Pins: DOUT of the first HX711 on D2, of the second on D4, the shared SCK on D3, RATE on D5.
+ * Pins: DOUT of the first HX711 on D2, of the second on D4, the shared SCK on D3, RATE on D5
+ * (DOUT0_PIN, DOUT1_PIN, SCK_PIN and RATE_PIN to change them).
  */
 #include <avr/wdt.h>
 
@@ -25,11 +26,22 @@
 #ifndef HX711_RATE_HZ
 #define HX711_RATE_HZ 80
 #endif
+/* The pins, each a -D flag away from another wiring. */
+#ifndef DOUT0_PIN
+#define DOUT0_PIN 2
+#endif
+#ifndef DOUT1_PIN
+#define DOUT1_PIN 4
+#endif
+#ifndef SCK_PIN
 #define SCK_PIN 3
+#endif
+#ifndef RATE_PIN
 #define RATE_PIN 5
+#endif
 #define NOT_READY_PERIODS 3
 
-static const uint8_t dout_pins[2] = {2, 4};
+static const uint8_t dout_pins[2] = {DOUT0_PIN, DOUT1_PIN};
 static const uint32_t period_us = 1000000UL / HX711_RATE_HZ;
 
 static SoftgripBoard board;

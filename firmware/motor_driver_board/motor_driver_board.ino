@@ -7,7 +7,7 @@
  * - A motor is driven only by a MOTOR_COMMAND with a good CRC, for a motor this board has,
  *   armed, with a finite drive in [-1, 1]. Anything else the parser rejects (garbage, a bad
  *   length or CRC, another protocol version, another message type, a bad value) zeroes every
- *   motor on this board.
+ *   motor on this board, before any command behind it in the stream is applied.
  * - A motor with no command for its timeout (the command's own timeout_ms, at most
  *   MAX_COMMAND_TIMEOUT_MS, which also applies when the command gives 0) is zeroed by the board
  *   itself, and the board says so with a MOTOR_ACK of status 1. The timeout is counted in
@@ -34,6 +34,8 @@
 #define MAX_COMMAND_TIMEOUT_MS 1000
 #define PWM_TOP 799  /* 16 MHz / (799 + 1) = 20 kHz */
 #define TICKS_PER_MS 20  /* Timer2 at 20 kHz: one PWM period */
+/* The tick count is 16 bits: the longest timeout must fit. */
+static_assert(MAX_COMMAND_TIMEOUT_MS * TICKS_PER_MS <= 65535L, "timeout ticks overflow");
 
 struct Motor {
     uint8_t pwm_pin;
@@ -123,23 +125,53 @@ static void acknowledge(uint8_t motor, uint16_t acked, uint8_t status, float app
                sg_motor_ack_payload(payload, motor, acked, status, applied), micros());
 }
 
+/* The parser's rejections so far (garbage bytes, bad lengths, CRCs and versions). */
+static uint32_t parser_rejections()
+{
+    return (uint32_t)parser.garbage_bytes + parser.bad_length + parser.bad_crc
+           + parser.bad_version;
+}
+
+static uint32_t rejections_seen = 0;
+
+/* Zero every motor for any rejection since the last look: called before each good frame is
+ * applied, and after each byte, so a command behind a rejected one is applied after the zero,
+ * and its acknowledgement tells the truth. */
+static void zero_on_rejections()
+{
+    uint32_t now_rejected = parser_rejections();
+    if (now_rejected != rejections_seen) {
+        bad_frames += (uint16_t)(now_rejected - rejections_seen);
+        rejections_seen = now_rejected;
+        zero_all();
+    }
+}
+
+static void reject_frame()
+{
+    bad_frames++;
+    zero_all();
+}
+
 static void on_frame(const sg_frame_view *frame, void *context)
 {
-    bool *bad = (bool *)context;
+    (void)context;
+    zero_on_rejections();
     sg_motor_command command;
     if (frame->type != SG_MOTOR_COMMAND) {
-        *bad = true;
+        reject_frame();
         return;
     }
     bool valid = sg_decode_motor_command(frame->payload, frame->length, &command);
-    if (frame->length >= 1 && command.motor >= MOTOR_COUNT) {
-        board.send_error(SG_ERROR_UNKNOWN_MOTOR, command.motor);
+    if (!valid) {
+        /* A bad value zeroes every motor, whichever motor it names. */
+        reject_frame();
+        if (frame->length >= 1 && command.motor < MOTOR_COUNT)
+            acknowledge(command.motor, frame->seq, SG_ACK_LIMITED, 0.0f);
         return;
     }
-    if (!valid) {
-        *bad = true;
-        if (frame->length >= 1)
-            acknowledge(command.motor, frame->seq, SG_ACK_LIMITED, 0.0f);
+    if (command.motor >= MOTOR_COUNT) {
+        board.send_error(SG_ERROR_UNKNOWN_MOTOR, command.motor);
         return;
     }
     uint16_t timeout_ms = command.timeout_ms;
@@ -187,12 +219,8 @@ void loop()
 #endif
     /* A bounded batch per pass, so the timeout check and the watchdog are never starved. */
     for (uint8_t n = 0; n < 64 && Serial.available() > 0; n++) {
-        bool bad = false;
-        uint8_t rejected = sg_parser_feed(&parser, (uint8_t)Serial.read(), on_frame, &bad);
-        if (rejected || bad) {
-            zero_all();
-            bad_frames++;
-        }
+        sg_parser_feed(&parser, (uint8_t)Serial.read(), on_frame, NULL);
+        zero_on_rejections();
     }
     if (bad_frames != bad_frames_reported && (int32_t)(now - next_bad_frame_report_us) >= 0) {
         /* At most 10 reports a second, whatever a noisy line sends; the detail is the running

@@ -21,11 +21,13 @@
 #include <string.h>
 
 #include "sim.h"
+#include "sim_time.h"
 #include "avr_twi.h"
 
 #define REG_SMPLRT_DIV 0x19
 #define REG_CONFIG 0x1A
 #define REG_FIFO_EN 0x23
+#define REG_INT_ENABLE 0x38
 #define REG_INT_STATUS 0x3A
 #define REG_DATA_FIRST 0x3B
 #define REG_DATA_LAST 0x48
@@ -86,6 +88,39 @@ static uint8_t mpu_fifo_pop(struct mpu6050 *m)
     return m->fifo_last;
 }
 
+/* The INT line as the port sees it: the level is the pin's external state, so that the port
+ * keeps it (as the HX711's DOUT is driven in hx711.c). */
+static void mpu_drive_int(struct mpu6050 *m, int level)
+{
+    avr_ioport_t *io = m->int_pin.io;
+    uint8_t mask = (uint8_t)(1u << m->int_pin.bit);
+    avr_ioport_external_t e = {
+        .name = (unsigned)io->name,
+        .mask = io->external.pull_mask | mask,
+        .value = (uint8_t)((io->external.pull_value & ~mask) | (level ? mask : 0)),
+    };
+
+    avr_ioctl(m->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(io->name), &e);
+    avr_raise_irq(m->int_pin.irq, (uint32_t)level);
+}
+
+static avr_cycle_count_t mpu_int_end(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr;
+    (void)when;
+    mpu_drive_int(param, 0);
+    return 0;
+}
+
+int mpu6050_attach_int(struct mpu6050 *m, int arduino)
+{
+    if (pin_resolve(m->avr, arduino, &m->int_pin))
+        return -1;
+    m->has_int = 1;
+    mpu_drive_int(m, 0);
+    return 0;
+}
+
 static void mpu_take_sample(struct mpu6050 *m)
 {
     uint8_t *r = m->regs;
@@ -102,6 +137,11 @@ static void mpu_take_sample(struct mpu6050 *m)
         r[REG_DATA_FIRST + 2 * i + 1] = (uint8_t)v;
     }
     r[REG_INT_STATUS] |= INT_DATA_RDY;
+    if (m->has_int && (r[REG_INT_ENABLE] & INT_DATA_RDY)) {
+        /* The datasheet's default: active high, a 50 us pulse. */
+        mpu_drive_int(m, 1);
+        avr_cycle_timer_register(m->avr, avr_usec_to_cycles(m->avr, 50), mpu_int_end, m);
+    }
     if (!(r[REG_USER_CTRL] & USER_FIFO_EN))
         return;
     /* FIFO_EN bit 3: accel (6 bytes); bit 7: temperature; bits 6, 5, 4: gyro x, y, z. In

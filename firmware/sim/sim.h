@@ -114,9 +114,14 @@ struct mpu6050 {
     uint64_t samples;          /* samples put into the FIFO: the next one's index */
     uint64_t overflows;
     avr_irq_t *twi_in;
+    int has_int;               /* --mpu-int PIN: the chip's INT line drives this pin */
+    struct pinref int_pin;
 };
 
 void mpu6050_init(avr_t *avr, struct mpu6050 *m, uint8_t addr);
+/* Wire the chip's INT line (active high, a 50 us pulse per sample when INT_ENABLE bit 0,
+ * DATA_RDY_EN, is set) to Arduino pin `arduino`; returns 0, or -1 if there is no such pin. */
+int mpu6050_attach_int(struct mpu6050 *m, int arduino);
 /* The TWI bus calls this with each master message (softgrip_sim.c's bus hook). */
 void mpu6050_twi_message(struct mpu6050 *m, uint32_t value);
 /* After an MCU reset, which cleared every cycle timer. */

@@ -10,7 +10,7 @@
  * write commands to stdin.
  *
  *   softgrip_sim [--mcu NAME] [--freq HZ] [--fast] [--hx711 DOUT,SCK[,RATE]]...
- *                [--mpu6050 ADDR] [--log-mpu] [--watch PIN]... [--loop-pin PIN]
+ *                [--mpu6050 ADDR [--mpu-int PIN]] [--log-mpu] [--watch PIN]... [--loop-pin PIN]
  *                [--stop-after S] FIRMWARE.elf
  *
  * stdout carries only the protocol: one event per line, whitespace-separated, line-buffered.
@@ -85,6 +85,7 @@ static struct {
     int hx_count;
     int mpu_addr;                /* -1: no MPU6050 */
     int log_mpu;
+    int mpu_int;                 /* -1: the INT line is not wired */
     int watch[MAX_WATCH];
     int watch_count;
     int loop_pin;                /* -1: none */
@@ -94,6 +95,7 @@ static struct {
     .mcu = "atmega328p",
     .freq = 16000000,
     .mpu_addr = -1,
+    .mpu_int = -1,
     .loop_pin = -1,
 };
 
@@ -893,8 +895,8 @@ static void parse_hx711(const char *arg)
 
 static void parse_options(int argc, char **argv)
 {
-    enum { O_MCU = 1, O_FREQ, O_FAST, O_HX711, O_MPU, O_LOG_MPU, O_WATCH, O_LOOP, O_STOP,
-           O_HELP };
+    enum { O_MCU = 1, O_FREQ, O_FAST, O_HX711, O_MPU, O_MPU_INT, O_LOG_MPU, O_WATCH, O_LOOP,
+           O_STOP, O_HELP };
     static const struct option longopts[] = {
         {"mcu", required_argument, NULL, O_MCU},
         {"freq", required_argument, NULL, O_FREQ},
@@ -902,6 +904,7 @@ static void parse_options(int argc, char **argv)
         {"hx711", required_argument, NULL, O_HX711},
         {"mpu6050", required_argument, NULL, O_MPU},
         {"log-mpu", no_argument, NULL, O_LOG_MPU},
+        {"mpu-int", required_argument, NULL, O_MPU_INT},
         {"watch", required_argument, NULL, O_WATCH},
         {"loop-pin", required_argument, NULL, O_LOOP},
         {"stop-after", required_argument, NULL, O_STOP},
@@ -939,6 +942,9 @@ static void parse_options(int argc, char **argv)
         case O_LOG_MPU:
             opt.log_mpu = 1;
             break;
+        case O_MPU_INT:
+            opt.mpu_int = parse_pin(optarg, "--mpu-int");
+            break;
         case O_WATCH:
             if (opt.watch_count == MAX_WATCH)
                 usage_error("--watch: at most %d pins", MAX_WATCH);
@@ -955,8 +961,8 @@ static void parse_options(int argc, char **argv)
             break;
         case O_HELP:
             fprintf(stderr, "usage: softgrip_sim [--mcu NAME] [--freq HZ] [--fast] "
-                            "[--hx711 DOUT,SCK[,RATE]]... [--mpu6050 ADDR] [--log-mpu] "
-                            "[--watch PIN]... [--loop-pin PIN] [--stop-after S] "
+                            "[--hx711 DOUT,SCK[,RATE]]... [--mpu6050 ADDR] [--mpu-int PIN] "
+                            "[--log-mpu] [--watch PIN]... [--loop-pin PIN] [--stop-after S] "
                             "FIRMWARE.elf\n");
             exit(0);
         default:
@@ -1009,6 +1015,8 @@ static void attach_parts(void)
             usage_error("--mpu6050: %s has no TWI", opt.mcu);
         mpu6050_init(avr, &mpu, (uint8_t)opt.mpu_addr);
         mpu.log_samples = opt.log_mpu;
+        if (opt.mpu_int >= 0 && mpu6050_attach_int(&mpu, opt.mpu_int))
+            usage_error("--mpu-int: pin %d is not on %s", opt.mpu_int, opt.mcu);
         have_mpu = 1;
     }
     if (twi)

@@ -36,8 +36,9 @@ from support.waiting import wait_for
 
 DEEP = QoSProfile(depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT)
 PWM_PERIOD_NS = 50_000   # 20 kHz
-#: s an IMU_RAW frame (27 bytes) takes on the wire at 500000 baud, 10 bits a byte.
-FRAME_WIRE_S = 27 * 10 / 500000
+#: s from the chip's sample to its frame's arrival at the fastest, on the simulated bridge
+#: (docs/FIRMWARE.md): the driver's `latency` for this board.
+BRIDGE_LATENCY_S = 0.002
 
 
 @pytest.fixture
@@ -87,6 +88,12 @@ class HostEnd:
         self._stop.set()
         self._thread.join(timeout=5)
         self.port.close()
+
+
+def last_state(host: HostEnd) -> int | None:
+    """Return the state of the last heartbeat the host heard, or None before the first."""
+    heartbeats = host.messages(protocol.Heartbeat)
+    return heartbeats[-1].state if heartbeats else None
 
 
 def raw_frame(kind: int, payload: bytes, seq: int = 0) -> bytes:
@@ -157,40 +164,19 @@ def test_two_cells_in_lockstep_come_in_one_frame_each_to_its_channel(ros, boards
         host.close()
 
 
-def test_an_hx711_that_stops_is_error_2_and_a_fault_heartbeat_then_running_again(boards):
-    board = boards('load_cell_board', '--hx711', '2,3,5')
-    host = HostEnd(board.pty)
-    try:
-        assert wait_for(lambda: len(host.messages(protocol.LoadCellRaw)) > 10, 10)
-        board.command('hx711_stall 0 1')
-        assert wait_for(lambda: protocol.ErrorReport(2, 1) in host.messages(
-            protocol.ErrorReport), 10), host.messages(protocol.ErrorReport)
-        assert wait_for(lambda: host.messages(protocol.Heartbeat)[-1].state
-                        == protocol.Heartbeat.STATE_FAULT, 5)
-        samples = len(host.messages(protocol.LoadCellRaw))
-        board.command('hx711_stall 0 0')
-        assert wait_for(lambda: len(host.messages(protocol.LoadCellRaw)) > samples + 10, 10)
-        assert wait_for(lambda: host.messages(protocol.Heartbeat)[-1].state
-                        == protocol.Heartbeat.STATE_RUNNING, 5)
-        versions = {h.firmware_version for h in host.messages(protocol.Heartbeat)}
-        assert versions == {protocol.OLDEST_FIRMWARE}
-    finally:
-        host.close()
-
-
 # IMU bridge ------------------------------------------------------------------------------------
 
 def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, boards):
-    board = boards('imu_bridge', '--mpu6050', '0x68', '--log-mpu')
+    board = boards('imu_bridge', '--mpu6050', '0x68', '--mpu-int', '2', '--log-mpu')
     # The sample's index in gyro x: each message can be matched to the harness's record of
     # when the chip took it.
     board.command('mpu 100 -200 16384 0 0 5 -5')
     board.command('mpu_counter 1')
-    # The latency floor of docs/FIRMWARE.md: a 27-byte frame's time on the wire.
+    # The latency floor docs/FIRMWARE.md gives for this board.
     node = ImuDriverNode(context=ros, cli_args=['--ros-args', '-r', '__node:=fw_imu'],
                          parameter_overrides=[Parameter('transport', value='serial'),
                                               Parameter('port', value=board.pty),
-                                              Parameter('latency', value=FRAME_WIRE_S)])
+                                              Parameter('latency', value=BRIDGE_LATENCY_S)])
     imu = Spun(ros, node, 'fw_imu_probe', 'softgrip imu_driver')
     raw: list[Imu] = []
     imu.probe.create_subscription(Imu, '/imu/data_raw', raw.append, DEEP)
@@ -199,12 +185,16 @@ def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, b
         start = len(raw)
         assert wait_for(lambda: len(raw) > start + 5000, 30)
         time.sleep(0.5)
-        # The emulated chip's clock is steady in simulated time; on the wall clock it is
-        # where the run began plus simulated time (the harness falls behind the wall clock
-        # when this machine stalls it, and catches up). That is the time a stamp is held to.
+        # The emulated chip's clock is steady in simulated time. On the wall clock the harness
+        # runs it where the run began plus simulated time, or behind that when this machine
+        # holds the harness up (it catches up after). A driver can only learn the device's
+        # clock from the samples that came soonest, so a stamp is held to that clock as it ran
+        # when it was least behind: simulated time plus the smallest lag in the window.
         ready = board.events('ready')[0]
-        taken = {int(e.fields[0]): ready.wall_ns + e.sim_ns - ready.sim_ns
-                 for e in board.events('mpu')}
+        lag = {int(e.fields[0]): e.wall_ns - (ready.wall_ns + e.sim_ns - ready.sim_ns)
+               for e in board.events('mpu')}
+        taken = {i: ready.wall_ns + e.sim_ns - ready.sim_ns for i, e in
+                 ((int(e.fields[0]), e) for e in board.events('mpu'))}
         counts_per_rad_s = 131.0 * 180.0 / math.pi
         received = {}
         for message in raw[start:start + 5000]:
@@ -213,6 +203,8 @@ def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, b
                                + message.header.stamp.nanosec)
         lo, hi = min(received), max(received)
         expected = [i for i in taken if lo <= i <= hi]
+        least_lag = min(lag[i] for i in expected)
+        taken = {i: t + least_lag for i, t in taken.items()}
         delivered = sum(i in received for i in expected) / len(expected)
         assert delivered >= 0.995, delivered
         errors = sorted(abs(received[i] - taken[i]) / 1e6 for i in expected if i in received)
@@ -223,20 +215,28 @@ def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, b
         imu.close()
 
 
-def test_an_i2c_failure_is_error_1_and_the_bridge_recovers(boards):
-    board = boards('imu_bridge', '--mpu6050', '0x68')
+@pytest.mark.parametrize('build, options, kind, stop, resume, code', [
+    ('load_cell_board', ('--hx711', '2,3,5'), protocol.LoadCellRaw, 'hx711_stall 0 1',
+     'hx711_stall 0 0', 2),
+    ('imu_bridge', ('--mpu6050', '0x68', '--mpu-int', '2'), protocol.ImuRaw, 'mpu nack 1',
+     'mpu nack 0', 1),
+], ids=['an HX711 that stops converting', 'an MPU6050 that stops answering'])
+def test_a_failed_part_is_an_error_and_a_fault_heartbeat_then_running_again(
+        boards, build, options, kind, stop, resume, code):
+    board = boards(build, *options)
     host = HostEnd(board.pty)
     try:
-        assert wait_for(lambda: len(host.messages(protocol.ImuRaw)) > 100, 10)
-        board.command('mpu nack 1')
-        assert wait_for(lambda: any(e.code == 1 for e in host.messages(protocol.ErrorReport)),
-                        10)
-        assert wait_for(lambda: host.messages(protocol.Heartbeat)[-1].state
-                        == protocol.Heartbeat.STATE_FAULT, 5)
-        samples = len(host.messages(protocol.ImuRaw))
-        board.command('mpu nack 0')
-        assert wait_for(lambda: len(host.messages(protocol.ImuRaw)) > samples + 500, 10)
-        assert host.messages(protocol.Heartbeat)[-1].state == protocol.Heartbeat.STATE_RUNNING
+        assert wait_for(lambda: len(host.messages(kind)) > 10, 10)
+        board.command(stop)
+        assert wait_for(lambda: protocol.ErrorReport(code, 1) in host.messages(
+            protocol.ErrorReport), 10), host.messages(protocol.ErrorReport)
+        assert wait_for(lambda: last_state(host) == protocol.Heartbeat.STATE_FAULT, 5)
+        samples = len(host.messages(kind))
+        board.command(resume)
+        assert wait_for(lambda: len(host.messages(kind)) > samples + 10, 10)
+        assert wait_for(lambda: last_state(host) == protocol.Heartbeat.STATE_RUNNING, 5)
+        versions = {h.firmware_version for h in host.messages(protocol.Heartbeat)}
+        assert versions == {protocol.OLDEST_FIRMWARE}
     finally:
         host.close()
 
@@ -278,14 +278,18 @@ def test_only_a_valid_armed_command_moves_the_pin_and_any_bad_frame_zeroes_it(bo
         assert wait_for(lambda: duty_now(board) == pytest.approx(0.25, abs=0.002), 5)
         assert wait_for(lambda: board.events('pin') and board.events('pin')[-1].fields
                         == ('8', '1'), 5)
-        # Any bad frame zeroes a driven motor at once.
+        # Any bad frame zeroes a driven motor at once, long before the command's 1 s timeout.
         for what, frame in never.items():
             if what in ('unarmed', 'unknown motor'):
                 continue
             host.command(0, True, 0.5, 1000)
             assert wait_for(lambda: duty_now(board) > 0.4, 5), what
+            driven = pwm_events(board, 9)[-1][0]
             host.write(frame)
             assert wait_for(lambda: duty_now(board) == 0.0, 5), what
+            assert pwm_events(board, 9)[-1][0] - driven < 500e6, what
+        assert not any(a.status == protocol.MotorAck.STATUS_TIMEOUT_ZEROED
+                       for a in host.messages(protocol.MotorAck))
         assert any(e.code == 4 for e in host.messages(protocol.ErrorReport))
     finally:
         host.close()

@@ -72,8 +72,6 @@ def elf(name: str, board: str = 'uno') -> Path:
     return firmware_build() / f'{name}-{board}' / f'{name}.elf'
 
 
-
-
 def start_board(name: str, *options: str):
     """Start build ``name`` on the harness (firmware/sim/simboard.SimulatedBoard)."""
     return SimulatedBoard(elf(name), *options)

@@ -9,8 +9,8 @@ uint8_t softgrip_reset_flags __attribute__((section(".noinit")));
 
 /* Runs before the C runtime initialises anything: after a watchdog reset the watchdog stays
  * enabled at 15 ms, shorter than the Arduino core's start-up, and would reset the board again
- * and again. Kept in this file because the sketches use softgrip_reset_flags, which makes the
- * linker take this object out of the core archive. */
+ * and again. Kept in this file because every sketch calls SoftgripBoard::begin, which makes
+ * the linker take this object, and so this code, out of the core archive. */
 extern "C" void softgrip_early_init(void) __attribute__((naked, used, section(".init3")));
 extern "C" void softgrip_early_init(void)
 {
