@@ -30,25 +30,10 @@ static avr_cycle_count_t hx_period(const struct hx711 *h)
     return h->avr->frequency / rate;
 }
 
-/*
- * DOUT is a push-pull output on the real chip, stronger than the AVR's pull-up. simavr's port
- * re-asserts the pull-up of every input pin on each write to its PORT register, which would
- * overwrite the level raised on the pin's IRQ; declaring the level as the port's external
- * state makes the port re-assert the HX711's level instead.
- */
 static void hx_drive(struct hx711 *h, int level)
 {
-    avr_ioport_t *io = h->dout.io;
-    uint8_t mask = (uint8_t)(1u << h->dout.bit);
-    avr_ioport_external_t e = {
-        .name = (unsigned)io->name,
-        .mask = io->external.pull_mask | mask,
-        .value = (uint8_t)((io->external.pull_value & ~mask) | (level ? mask : 0)),
-    };
-
     h->dout_level = level;
-    avr_ioctl(h->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(io->name), &e);
-    avr_raise_irq(h->dout.irq, (uint32_t)level);
+    pin_drive_external(h->avr, &h->dout, level);
 }
 
 static avr_cycle_count_t hx_conversion(avr_t *avr, avr_cycle_count_t when, void *param)

@@ -88,20 +88,9 @@ static uint8_t mpu_fifo_pop(struct mpu6050 *m)
     return m->fifo_last;
 }
 
-/* The INT line as the port sees it: the level is the pin's external state, so that the port
- * keeps it (as the HX711's DOUT is driven in hx711.c). */
 static void mpu_drive_int(struct mpu6050 *m, int level)
 {
-    avr_ioport_t *io = m->int_pin.io;
-    uint8_t mask = (uint8_t)(1u << m->int_pin.bit);
-    avr_ioport_external_t e = {
-        .name = (unsigned)io->name,
-        .mask = io->external.pull_mask | mask,
-        .value = (uint8_t)((io->external.pull_value & ~mask) | (level ? mask : 0)),
-    };
-
-    avr_ioctl(m->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(io->name), &e);
-    avr_raise_irq(m->int_pin.irq, (uint32_t)level);
+    pin_drive_external(m->avr, &m->int_pin, level);
 }
 
 static avr_cycle_count_t mpu_int_end(avr_t *avr, avr_cycle_count_t when, void *param)

@@ -39,6 +39,9 @@ struct pinref {
 /* Fills *p for Arduino pin `arduino`; returns 0, or -1 if the MCU has no such pin. */
 int pin_resolve(avr_t *avr, int arduino, struct pinref *p);
 
+/* Drive an input pin from a part outside the MCU, as its push-pull output would. */
+void pin_drive_external(avr_t *avr, const struct pinref *p, int level);
+
 /* What the MCU itself drives on the pin: the PORT bit if DDR makes it an output, else 0. */
 int pin_driven_level(avr_t *avr, const struct pinref *p);
 

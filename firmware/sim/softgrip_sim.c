@@ -260,6 +260,26 @@ int pin_resolve(avr_t *a, int arduino, struct pinref *p)
     return p->irq ? 0 : -1;
 }
 
+/*
+ * A part's push-pull output (the HX711's DOUT, the MPU6050's INT) is stronger than the AVR's
+ * pull-up. simavr's port re-asserts the pull-up of every input pin on each write to its PORT
+ * register, which would overwrite a level raised on the pin's IRQ alone; declaring the level
+ * as the port's external state makes the port re-assert the part's level instead.
+ */
+void pin_drive_external(avr_t *a, const struct pinref *p, int level)
+{
+    avr_ioport_t *io = p->io;
+    uint8_t mask = (uint8_t)(1u << p->bit);
+    avr_ioport_external_t e = {
+        .name = (unsigned)io->name,
+        .mask = io->external.pull_mask | mask,
+        .value = (uint8_t)((io->external.pull_value & ~mask) | (level ? mask : 0)),
+    };
+
+    avr_ioctl(a, AVR_IOCTL_IOPORT_SET_EXTERNAL(io->name), &e);
+    avr_raise_irq(p->irq, (uint32_t)level);
+}
+
 int pin_driven_level(avr_t *a, const struct pinref *p)
 {
     uint8_t ddr = a->data[p->io->r_ddr], port = a->data[p->io->r_port];

@@ -389,10 +389,12 @@ def test_a_hung_firmware_is_reset_by_the_watchdog_with_the_drive_at_zero(boards)
         assert reset.fields[0] == 'watchdog'
         driving = [t for t, duty in pwm_events(board, 9) if duty > 0.5][0]
         # The hang comes 300 ms after the first armed command, the reset 30 ms (the
-        # watchdog's 32 ms at its nominal 128 kHz) later, when the pin falls to zero.
+        # watchdog's 32 ms at its nominal 128 kHz) later, and the pin is zero by then. (It can
+        # be zero before: commands held up by this machine for 70 ms let the board's own
+        # 100 ms timeout, which its interrupt keeps through the hang, come first.)
         assert 300e6 <= reset.sim_ns - driving <= 300e6 + 60e6, (reset.sim_ns - driving) / 1e6
-        after = [(t, duty) for t, duty in pwm_events(board, 9) if t >= reset.sim_ns - 100_000]
-        assert after and after[0][1] == 0.0 and after[0][0] - reset.sim_ns <= 1e6, after[:3]
+        by_reset = [(t, duty) for t, duty in pwm_events(board, 9) if t <= reset.sim_ns + 1e6]
+        assert by_reset[-1][1] == 0.0, by_reset[-3:]
         assert wait_for(lambda: protocol.ErrorReport(5, 8) in host.messages(
             protocol.ErrorReport), 5), host.messages(protocol.ErrorReport)
     finally:
