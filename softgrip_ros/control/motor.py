@@ -104,10 +104,7 @@ class Motor:
         """Return the link's and the commands' counts for diagnostics."""
         return {'link': self.link.state.value, 'commands_written': self.commands_written,
                 'write_failures': self.write_failures, 'acks': self.acks,
-                'last_drive': self.last_command.drive,
-                'firmware_version': self.device.firmware_version,
-                'device_errors': self.device.device_errors,
-                'last_device_error': self.device.last_device_error}
+                'last_drive': self.last_command.drive, **self.device.board_values()}
 
     def close(self) -> None:
         """Stop the acknowledgement reader and close the link."""

@@ -320,6 +320,12 @@ class DecoderStats:
                 if line and self.warn is not None:
                     self.warn(line)
 
+    def board_values(self) -> dict[str, object]:
+        """Return what the board itself reported, for a driver's diagnostics."""
+        return {'device_errors': self.device_errors,
+                'last_device_error': self.last_device_error,
+                'firmware_version': self.firmware_version}
+
 
 def firmware_warning(version: int) -> str | None:
     """Return the one line that says a board's firmware ``version`` is too old, or None."""

@@ -330,9 +330,7 @@ class ImuDriverNode(SensorNode):
                                     if self._driver.who_am_i is not None else 'unread'))
         else:
             values.update(self.reader.parser.stats.as_dict())
-            values.update(device_errors=self._decoder.stats.device_errors,
-                          last_device_error=self._decoder.stats.last_device_error,
-                          firmware_version=self._decoder.stats.firmware_version,
+            values.update(self._decoder.stats.board_values(),
                           stamp_source=self._decoder.clock.source)
         values['sample_age_s'] = 'never' if last is None else round(last, 3)
         self.publish_health('softgrip imu_driver', self.hardware_id, level, text, values)

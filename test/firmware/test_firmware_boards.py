@@ -191,10 +191,8 @@ def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, b
         # clock from the samples that came soonest, so a stamp is held to that clock as it ran
         # when it was least behind: simulated time plus the smallest lag in the window.
         ready = board.events('ready')[0]
-        lag = {int(e.fields[0]): e.wall_ns - (ready.wall_ns + e.sim_ns - ready.sim_ns)
-               for e in board.events('mpu')}
-        taken = {i: ready.wall_ns + e.sim_ns - ready.sim_ns for i, e in
-                 ((int(e.fields[0]), e) for e in board.events('mpu'))}
+        samples = {int(e.fields[0]): e for e in board.events('mpu')}
+        paced = {i: ready.wall_ns + e.sim_ns - ready.sim_ns for i, e in samples.items()}
         counts_per_rad_s = 131.0 * 180.0 / math.pi
         received = {}
         for message in raw[start:start + 5000]:
@@ -202,9 +200,9 @@ def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, b
             received[index] = (message.header.stamp.sec * 1_000_000_000
                                + message.header.stamp.nanosec)
         lo, hi = min(received), max(received)
-        expected = [i for i in taken if lo <= i <= hi]
-        least_lag = min(lag[i] for i in expected)
-        taken = {i: t + least_lag for i, t in taken.items()}
+        expected = [i for i in paced if lo <= i <= hi]
+        least_lag = min(samples[i].wall_ns - paced[i] for i in expected)
+        taken = {i: paced[i] + least_lag for i in expected}
         delivered = sum(i in received for i in expected) / len(expected)
         assert delivered >= 0.995, delivered
         errors = sorted(abs(received[i] - taken[i]) / 1e6 for i in expected if i in received)
