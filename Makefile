@@ -22,7 +22,7 @@ demo: $(STAMP)
 	@$(BIN)/softgrip demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check softgrip_ros test bench tools firmware setup.py
+	$(BIN)/ruff check softgrip_ros test bench tools firmware launch setup.py
 
 pytest: $(STAMP)
 	$(BIN)/python -m pytest

@@ -11,8 +11,10 @@
   <maintainer email="softgrip@example.com">softgrip_ros developers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- Runtime: each key here has a pinned twin in requirements.txt (test_package.py). -->
+  <!-- Runtime: each key here has a pinned twin in requirements.txt (test_package.py), and
+       each resolves with rosdep for Jazzy on Ubuntu 24.04 (test_rosdep_keys.py). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -24,9 +26,11 @@
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-smbus2</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-rosbags</exec_depend>
+  <!-- rosbags is on PyPI only: rosdep installs it with pip (the -pip key). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
+  <test_depend>nav_msgs</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <!-- The dashboard's browser test also needs Debian's chromium and chromium-driver packages

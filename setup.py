@@ -16,6 +16,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config/udev', glob('config/udev/*.rules')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
         ('share/' + PACKAGE + '/config/protocols', glob('config/protocols/*.yaml')),
         ('share/' + PACKAGE + '/config/plotjuggler', glob('config/plotjuggler/*.xml')),
         ('share/' + PACKAGE + '/config/foxglove', glob('config/foxglove/*.json')),

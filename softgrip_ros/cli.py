@@ -425,6 +425,164 @@ def _quick_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _suite_for(args: argparse.Namespace, log_dir: Path) -> Any:
+    """Return the Suite that `softgrip up` supervises, from --fake or --rig."""
+    from softgrip_ros.bringup.description import ESTIMATOR, FAKE_NODES, fake_suite, rig_suite
+    from softgrip_ros.bringup.processes import Suite
+    from softgrip_ros.bringup.rig_ports import load_rig_ports
+    from softgrip_ros.devices.ports import default_run_dir
+
+    if args.rig is not None:
+        if args.config is not None:
+            raise ConfigError('--config goes with --fake; with --rig, the ports file names the '
+                              "estimator's rig_file")
+        specs = rig_suite(load_rig_ports(args.rig))
+        return Suite(specs, log_dir, new_session=True)
+    rig_file = _rig_path(args) if args.config is not None else ''
+    if rig_file:
+        load_rig(rig_file)  # a bad file is one line here, not a fake rig that will not start
+    # The fake rig's default run directory: `fake_rig:<name>` ports and `ros2 run` of a node
+    # with its installed params file find these ptys too.
+    run_dir = default_run_dir()
+    specs = fake_suite(run_dir, rig_file=rig_file, nodes=(*FAKE_NODES, ESTIMATOR))
+    return Suite(specs, log_dir, new_session=True, ports_dir=run_dir)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Start the suite in the foreground and supervise it until Ctrl-C."""
+    import signal
+    import threading
+
+    from softgrip_ros.bringup.supervisor import Supervisor
+
+    if args.log_dir is not None and not args.log_dir.strip():
+        raise ConfigError('--log-dir needs a folder, got an empty one')
+    stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())
+    log_dir = (Path(args.log_dir).expanduser() if args.log_dir
+               else Path.home() / '.local/state/softgrip_ros/up' / stamp)
+    suite = _suite_for(args, log_dir)
+    stop = threading.Event()
+
+    def request_stop(signum: int, _frame: Any) -> None:
+        if stop.is_set():
+            print(f'{PROG} up: already stopping: controllers first, then the rest',
+                  file=sys.stderr)
+        stop.set()
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def say(line: str) -> None:
+        print(f'{PROG} up: {line}', flush=True)
+
+    def shout(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    supervisor = Supervisor(suite, say=say, shout=shout)
+    where = f'the rig in {args.rig}' if args.rig else 'the fake rig'
+    say(f'starting {len(suite.specs)} nodes on {where}; logs in {log_dir}')
+    try:
+        supervisor.start()
+        say('all nodes running; Ctrl-C stops them, the force controllers first')
+        while not stop.wait(0.25):
+            supervisor.check()
+    finally:
+        say('stopping: the force controllers first, each zeroing its motor')
+        codes = supervisor.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    failed = {n: c for n, c in codes.items() if c != 0}
+    if failed:
+        shout(f'{PROG} up: nodes that did not exit cleanly: '
+              + ', '.join(f'{n} ({c})' for n, c in failed.items()))
+        return EXIT_FAILED
+    say('every node stopped cleanly')
+    return 0
+
+
+def cmd_calibrate_sensors(args: argparse.Namespace) -> int:
+    """Walk the operator through the load cells' tare and span and the gyro calibration."""
+    from softgrip_ros.bringup.rig_ports import load_rig_ports
+    from softgrip_ros.bringup.sensor_calibration import summary, walk_through
+    from softgrip_ros.ros_bringup import RosSensorServices, ros_node
+
+    files = ({'grasp_load_cell': '', 'push_load_cell': '', 'imu_driver': ''} if args.fake else
+             {node: load_rig_ports(args.rig).calibration_files()[board] for node, board in
+              (('grasp_load_cell', 'load_cell_grasp'), ('push_load_cell', 'load_cell_push'),
+               ('imu_driver', 'imu'))})
+
+    def ask(prompt: str) -> str:
+        print(prompt, end='', flush=True)
+        line = sys.stdin.readline()
+        if not line:
+            raise SoftgripError('stdin closed before the walk-through ended: nothing was '
+                                'changed after the last step shown')
+        if not sys.stdin.isatty():
+            print()  # a scripted answer echoes nothing: end the prompt's line
+        return line
+
+    with ros_node('softgrip_calibrate_sensors') as node:
+        services = RosSensorServices(node)
+        services.check()
+        outcomes = walk_through(services, ask, lambda line: print(line, flush=True))
+    text, ok = summary(outcomes, files)
+    print(text)
+    return 0 if ok else EXIT_FAILED
+
+
+def _fake_rig_ports() -> Any:
+    """Return the fake rig's ports (its default run directory) as a ports file would."""
+    from softgrip_ros.bringup.rig_ports import parse_rig_ports
+    from softgrip_ros.devices.ports import default_run_dir
+
+    run = default_run_dir()
+    boards: dict[str, Any] = {name: {'port': str(run / name), 'calibration_file': ''}
+                              for name in ('load_cell_grasp', 'load_cell_push')}
+    boards.update({name: {'port': str(run / name)} for name in ('motor_grasp', 'motor_push')})
+    boards['imu'] = {'transport': 'serial', 'port': str(run / 'imu'), 'calibration_file': ''}
+    return parse_rig_ports(boards, f'the fake rig in {run}')
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Check this computer and the rig; one line per finding; exit 1 if a trial would stop."""
+    from softgrip_ros.bringup import doctor
+    from softgrip_ros.bringup.rig_ports import load_rig_ports
+
+    ports = load_rig_ports(args.rig) if args.rig else _fake_rig_ports() if args.fake else None
+    from softgrip_ros.ros_bringup import suite_nodes_running
+
+    findings = doctor.check_clock() + doctor.check_realtime()
+    running = suite_nodes_running()
+    findings += doctor.check_domain(running, os.environ.get('ROS_DOMAIN_ID', '0'))
+    if ports is None:
+        findings.append(doctor.Finding('ports', '-', doctor.WARN, 'no --rig PORTS_FILE (or '
+                                       '--fake): the boards, the I2C bus and the calibrations '
+                                       'were not checked'))
+    else:
+        import serial
+        import smbus2
+
+        from softgrip_ros.devices.calibration import load_calibration, load_load_cell_calibration
+
+        port_findings = doctor.check_ports(ports)
+        findings += port_findings
+        unusable = [f.subject for f in port_findings if f.level != doctor.OK]
+        if any(name != 'fake_rig' for name in running):
+            findings.append(doctor.Finding('boards', '-', doctor.WARN, 'not listened to: the '
+                                           'running suite has the ports open'))
+        else:
+            findings += doctor.check_boards(
+                ports, lambda port: serial.Serial(port, doctor.BAUD, timeout=0.1,
+                                                  exclusive=True),
+                seconds=args.listen, skip=unusable)
+        findings += doctor.check_i2c(ports, smbus2.SMBus)
+        if not args.fake:
+            findings += doctor.check_calibrations(
+                ports, lambda kind, path: load_calibration(path) if kind == 'imu'
+                else load_load_cell_calibration(path))
+    text, status = doctor.report(findings)
+    print(text)
+    return status
+
+
 def cmd_config_path(args: argparse.Namespace) -> int:
     """Print where an installed config file is, for copying and editing."""
     print(config_file(args.name))
@@ -547,6 +705,41 @@ def build_parser() -> argparse.ArgumentParser:
     dashboard.add_argument('--token', default='',
                            help='access token off loopback (default: one is generated)')
     dashboard.set_defaults(func=cmd_dashboard)
+
+    up = commands.add_parser('up', help='start the whole suite and supervise it (Ctrl-C stops '
+                                        'it safely)')
+    where = up.add_mutually_exclusive_group(required=True)
+    where.add_argument('--fake', action='store_true', help='on the fake rig')
+    where.add_argument('--rig', metavar='PORTS_FILE',
+                       help='on the hardware: the ports file (config/rig_ports.example.yaml)')
+    up.add_argument('--config', help='with --fake: the rig description the fake rig simulates '
+                                     'and the estimator models (default: the installed rig.yaml)')
+    up.add_argument('--log-dir', help="each node's log (default: "
+                                      '~/.local/state/softgrip_ros/up/<UTC time>/)')
+    up.set_defaults(func=cmd_up)
+
+    sensors = commands.add_parser('calibrate-sensors',
+                                  help='tare and span the load cells and calibrate the gyro, '
+                                       'step by step, on the running suite')
+    which = sensors.add_mutually_exclusive_group(required=True)
+    which.add_argument('--rig', metavar='PORTS_FILE',
+                       help='the ports file `softgrip up --rig` runs (it names the calibration '
+                            'files)')
+    which.add_argument('--fake', action='store_true',
+                       help='the fake rig (`softgrip up --fake`): it hangs the weights itself')
+    sensors.set_defaults(func=cmd_calibrate_sensors)
+
+    doctor = commands.add_parser('doctor', help='check this computer and the rig, one line '
+                                                'per problem with its fix')
+    rig = doctor.add_mutually_exclusive_group()
+    rig.add_argument('--rig', metavar='PORTS_FILE', help='check the boards, the I2C bus and the '
+                                                          'calibrations this ports file names')
+    rig.add_argument('--fake', action='store_true',
+                     help="check the fake rig's ports (its default run directory)")
+    doctor.add_argument('--listen', type=positive_float, default=2.5,
+                        help='seconds to listen to each board (default 2.5: an Uno resets '
+                             'when its port opens)')
+    doctor.set_defaults(func=cmd_doctor)
 
     report = commands.add_parser('report', help="rebuild a trial's report from its bag")
     report.add_argument('bag', help='the bag folder (with metadata.yaml)')

@@ -14,9 +14,9 @@ import pytest
 from support.package import console_scripts
 
 ROOT = Path(__file__).resolve().parent.parent
-CORE_PACKAGES = ('model', 'devices', 'control', 'sim', 'trials', 'dashboard')
+CORE_PACKAGES = ('model', 'devices', 'control', 'sim', 'trials', 'dashboard', 'bringup')
 #: Top-level modules of the ROS shell (beside cli.py): they import rclpy, the rest must not.
-SHELL_MODULES = ('ros_rig',)
+SHELL_MODULES = ('ros_rig', 'ros_bringup')
 
 
 def rosdep_keys() -> set[str]:

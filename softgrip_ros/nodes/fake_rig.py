@@ -54,6 +54,9 @@ PARAMETERS = (
           'process under ros2 run) where permitted, as a real board keeps its own time '
           '(0: normal scheduling)', 0, PRIORITY_RANGE[1], **_FIXED),
     Param('frame_id', 'rig', 'frame of the ground truth: the cube at rest, z up', **_FIXED),
+    Param('test_weight.grasp', 0.0, 'a weight hung on the grasp load cell, N: the known load '
+          'of a span calibration (softgrip calibrate-sensors)', 0.0, 200.0),
+    Param('test_weight.push', 0.0, 'a weight hung on the push load cell, N', 0.0, 200.0),
     Param('fault.<fault>', False, "fault injection, one for each of the ports' unplugged, "
           "stuck and saturated states (see the fake rig's doc)"),
 )
@@ -134,6 +137,11 @@ class FakeRigNode(Node):
 
     def _apply(self, params: list[Parameter]) -> None:
         for param in params:
+            if param.name.startswith('test_weight.'):
+                index = ('grasp', 'push').index(param.name[len('test_weight.'):])
+                with self.rig.lock:
+                    self.rig.test_weights[index] = float(param.value)
+                continue
             if not param.name.startswith('fault.'):
                 continue
             name, on = param.name[len('fault.'):], bool(param.value)
@@ -262,12 +270,24 @@ class FakeRigNode(Node):
         for name, port in self.rig.ports.items():
             values[f'{name}_plugged'] = port.plugged
             values[f'{name}_dropped_bytes'] = port.dropped_bytes
+        # Drives the board cut on its own because commands stopped while they were not zero:
+        # a host that zeroes its motor on every way out never adds to these.
+        for (name, _), board in zip(MOTORS, self.rig.motor_boards):
+            values[f'{name}_timeouts'] = sum(d.timeouts for d in board.drivers)
         msg.status.append(conversions.diagnostic_status(
             'softgrip fake_rig', 'fake_rig', level, text, values))
         self._diagnostics_pub.publish(msg)
 
     def destroy_node(self) -> None:
-        """Stop the simulation thread and unplug the ports, then destroy the node."""
+        """Report a last time, stop the simulation thread, unplug the ports, destroy the node.
+
+        The last report is what the boards saw up to the end: whether a motor's drive was
+        left to the board's timeout when its controller went.
+        """
+        try:
+            self._publish_diagnostics()
+        except Exception:  # noqa: BLE001 - a context already shut down: nothing to report to
+            pass
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.rig.close()

@@ -119,6 +119,9 @@ class FakeRig:
         self.motor_boards = tuple(MotorBoard((timeout,), seed=seed + 3 + 10 * i,
                                              boot_offset_us=42 + 3_141_593 * i)
                                   for i, timeout in enumerate(self.devices.motor_timeouts))
+        #: Weights hung on the grasp and push cells (N), on top of what the motors push: the
+        #: known loads of a span calibration, as an operator hangs them on the real rig.
+        self.test_weights = [0.0, 0.0]
         self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir()
         self._run_dir_lock = RunDirLock(self.run_dir)
         self.ports = {name: PtyPort(self.run_dir, name) for name in PORT_NAMES}
@@ -181,8 +184,8 @@ class FakeRig:
         truth = self.imu_truth()
         self.imu_board.feed(t, truth.specific_force, truth.angular_rate)
         grasp, push = physics.loads
-        self.load_cell_boards[0].feed(t, (grasp,))
-        self.load_cell_boards[1].feed(t, (push,))
+        self.load_cell_boards[0].feed(t, (grasp + self.test_weights[0],))
+        self.load_cell_boards[1].feed(t, (push + self.test_weights[1],))
         self.motor_boards[0].tick(t)
         self.motor_boards[1].tick(t)
         self.steps += 1

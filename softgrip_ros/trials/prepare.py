@@ -56,6 +56,9 @@ class PreparedTrial:
         return {f'softgrip.{k}': v if isinstance(v, str) else json.dumps(v)
                 for k, v in self.metadata.items()}
 
+#: Topics under this prefix are the fake rig's ground truth.
+FAKE_POSE_PREFIX = '/fake_rig/'
+
 
 def prepare_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str | None,
                   fake_stiffness_scale: float = 1.0,
@@ -85,7 +88,10 @@ def prepare_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file:
         'protocol_yaml': protocol_text,
         'rig_file': str(rig_file or config_file('rig.yaml')),
         'rigs': rig_texts,
-        'mode': 'fake' if fake else 'rig',
+        # The fake rig's ground truth as the measured pose means a simulation, whoever
+        # started the suite (`trial run --fake`, or `softgrip up --fake` beforehand).
+        'mode': 'fake' if fake or pose_topic.startswith(FAKE_POSE_PREFIX) else 'rig',
+        'suite': 'started by the trial' if fake else 'already running',
         'fake_stiffness_scale': str(fake_stiffness_scale) if fake else 'n/a',
         'pose_topic': pose_topic,
         'package_version': __version__,

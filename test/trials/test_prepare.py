@@ -30,7 +30,7 @@ def test_a_fake_trial_is_prepared_with_its_metadata(tmp_path):
     assert set(trial.rig_texts) == {c.name for c in trial.protocol.configurations}
     # The bag's header lists the keys in this order; the report and the dashboard read them.
     assert list(trial.metadata) == [
-        'protocol', 'protocol_file', 'protocol_yaml', 'rig_file', 'rigs', 'mode',
+        'protocol', 'protocol_file', 'protocol_yaml', 'rig_file', 'rigs', 'mode', 'suite',
         'fake_stiffness_scale', 'pose_topic', 'package_version', 'git_revision', 'started']
     assert trial.metadata['rig_file'] == str(config_file('rig.yaml'))
     assert trial.metadata['mode'] == 'fake' and trial.metadata['fake_stiffness_scale'] == '1.5'
@@ -42,8 +42,16 @@ def test_a_fake_trial_is_prepared_with_its_metadata(tmp_path):
 
 
 def test_on_the_real_rig_the_scale_is_not_recorded(tmp_path):
-    trial = prepare_trial('4.1', fake=False, out=tmp_path / 'trial', rig_file=None)
+    trial = prepare_trial('4.1', fake=False, out=tmp_path / 'trial', rig_file=None,
+                          pose_topic='/camera/cube_pose')
     assert trial.metadata['mode'] == 'rig' and trial.metadata['fake_stiffness_scale'] == 'n/a'
+    assert trial.metadata['suite'] == 'already running'
+
+
+def test_a_running_fake_suite_is_recorded_as_a_simulation(tmp_path):
+    # `softgrip up --fake`, then `trial run` without --fake: the pose is the fake rig's truth.
+    trial = prepare_trial('4.1', fake=False, out=tmp_path / 'trial', rig_file=None)
+    assert trial.metadata['mode'] == 'fake' and trial.metadata['suite'] == 'already running'
 
 
 @pytest.mark.parametrize('taken', ['a file', 'a folder with a file'])

@@ -1,0 +1,146 @@
+"""The ROS side of `softgrip calibrate-sensors` and of `softgrip doctor`'s graph check.
+
+A shell module beside cli.py, as ros_rig.py is: it imports rclpy, the core never imports it,
+and cli imports it lazily. :class:`RosSensorServices` is the
+:class:`~softgrip_ros.bringup.sensor_calibration.SensorServices` over the nodes' own services;
+:func:`suite_nodes_running` lists the suite's nodes already in this ROS domain.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+import threading
+import time
+
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import SetBool, Trigger
+
+from softgrip_ros.bringup.description import CONTROLLERS, FAKE_RIG, START_ORDER
+from softgrip_ros.bringup.sensor_calibration import require_services
+from softgrip_ros.errors import SoftgripError
+from softgrip_ros.ros_rig import call_with_resend
+
+#: A tare, a span or a gyro calibration collects about a second of samples; a loaded machine
+#: may take several times that.
+CALIBRATION_TIMEOUT = 30.0
+DISCOVERY_S = 10.0
+
+
+@contextmanager
+def ros_node(name: str) -> Iterator[Node]:
+    """Yield a node of its own context, spun in a thread; everything is torn down after."""
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True, name='softgrip-cli-spin')
+    thread.start()
+    try:
+        yield node
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        thread.join(timeout=5.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _double(name: str, value: float) -> ParameterMsg:
+    return ParameterMsg(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                        double_value=float(value)))
+
+
+class RosSensorServices:
+    """The walk-through's services over the running suite; see the module docstring."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self._trigger = {name: node.create_client(Trigger, f'/{name}/{service}')
+                         for name, service in (('grasp_load_cell', 'tare'),
+                                               ('push_load_cell', 'tare'),
+                                               ('imu_driver', 'calibrate'))}
+        self._span = {cell: node.create_client(Trigger, f'/{cell}/calibrate_span')
+                      for cell in ('grasp_load_cell', 'push_load_cell')}
+        self._params = {name: node.create_client(SetParameters, f'/{name}/set_parameters')
+                        for name in ('grasp_load_cell', 'push_load_cell', FAKE_RIG)}
+        self._enable = {name: node.create_client(SetBool, f'/{name}/enable')
+                        for name in CONTROLLERS}
+        self.fake = False
+
+    def check(self) -> None:
+        """Fail in one line unless the sensors' services are up; note a fake rig."""
+        deadline = time.monotonic() + DISCOVERY_S
+        needed = [*self._trigger.values(), *self._span.values()]
+        while time.monotonic() < deadline and not all(c.service_is_ready() for c in needed):
+            time.sleep(0.1)
+        require_services([c.srv_name for c in needed if not c.service_is_ready()])
+        self.fake = self._params[FAKE_RIG].wait_for_service(timeout_sec=1.0)
+
+    def disable_controllers(self) -> None:
+        """Disable both controllers where they run; a controller that refuses is an error."""
+        for name, client in self._enable.items():
+            if not client.wait_for_service(timeout_sec=2.0):
+                continue  # not running: its motor is not driven
+            answer = call_with_resend(client, SetBool.Request(data=False), 5.0,
+                                      resend_every=0.5)
+            if answer is None or not answer.success:
+                raise SoftgripError(f'{name} did not disable: '
+                                    f'{"no answer" if answer is None else answer.message}')
+
+    def _call(self, client, what: str) -> tuple[bool, str]:
+        # Sent again only after 5 s without an answer: a second tare or span of the same
+        # still load gives the same result.
+        answer = call_with_resend(client, Trigger.Request(), CALIBRATION_TIMEOUT,
+                                  resend_every=5.0, resends=1)
+        if answer is None:
+            return False, f'no answer from {what} in {CALIBRATION_TIMEOUT:.0f} s'
+        return answer.success, answer.message
+
+    def _set(self, node: str, parameter: ParameterMsg) -> None:
+        answer = call_with_resend(self._params[node],
+                                  SetParameters.Request(parameters=[parameter]), 10.0,
+                                  resend_every=1.0)
+        if answer is None:
+            raise SoftgripError(f'no answer from /{node}/set_parameters')
+        if not answer.results[0].successful:
+            raise SoftgripError(f'{node} refused {parameter.name}: {answer.results[0].reason}')
+
+    def tare(self, cell: str) -> tuple[bool, str]:
+        """Tare one cell."""
+        return self._call(self._trigger[cell], f'/{cell}/tare')
+
+    def span(self, cell: str, newtons: float) -> tuple[bool, str]:
+        """Set the cell's reference force, then calibrate its span."""
+        self._set(cell, _double('reference_force', newtons))
+        return self._call(self._span[cell], f'/{cell}/calibrate_span')
+
+    def calibrate_imu(self) -> tuple[bool, str]:
+        """Calibrate the gyro."""
+        return self._call(self._trigger['imu_driver'], '/imu_driver/calibrate')
+
+    def hang(self, cell: str, newtons: float) -> bool:
+        """On the fake rig, hang the weight on the cell (its test_weight parameter)."""
+        if not self.fake:
+            return False
+        self._set(FAKE_RIG, _double(f'test_weight.{cell.split("_")[0]}', newtons))
+        time.sleep(0.5)  # the cell's filter and the steady check see the new load settle
+        return True
+
+
+def suite_nodes_running(seconds: float = 3.0) -> list[str]:
+    """Return the suite's node names already in this ROS domain, after ``seconds`` of looking."""
+    names = set(START_ORDER)
+    with ros_node('softgrip_doctor') as node:
+        deadline = time.monotonic() + seconds
+        found: set[str] = set()
+        while time.monotonic() < deadline:
+            found |= {name for name, _ in node.get_node_names_and_namespaces() if name in names}
+            time.sleep(0.2)
+    return sorted(found, key=START_ORDER.index)
