@@ -71,9 +71,14 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
     try:
         _run_node(name, make_node, args)
     finally:
-        # For a caller that goes on (a test calling main()): Python's handlers as they were.
-        for number, handler in previous.items():
-            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
+        # A stop signal ends the process: the signals stay ignored to its end. A terminal's
+        # Ctrl-C under `ros2 launch` brings two SIGINTs, the terminal's and then launch's own;
+        # the second one, after Python's handler was given back, ended the node by SIGINT
+        # (exit -2) on its way out. Otherwise, for a caller that goes on (a test calling
+        # main()): Python's handlers as they were.
+        if not _stop_requested.is_set():
+            for number, handler in previous.items():
+                signal.signal(number, handler if handler is not None else signal.SIG_DFL)
         _tearing_down.clear()
         _stop_requested.clear()
 

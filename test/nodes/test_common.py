@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import time
+
+import pytest
+
 from softgrip_ros.devices.handover import SampleHandover
 from softgrip_ros.devices.hx711 import SteadyCollector
 from softgrip_ros.nodes._common import DiagnosticsGate
@@ -88,9 +92,8 @@ def test_a_gated_message_is_built_only_when_it_will_be_sent():
 
 TEARDOWN_CHILD = """
 import signal, sys, time
-# What run_node must give back: the handlers as this process started with them (a parent that
-# ignores SIGINT passes that on to its children, and Python then keeps it ignored).
-found = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+# After a stop signal, run_node leaves both signals ignored: the process is ending.
+found = (signal.SIG_IGN, signal.SIG_IGN)
 import rclpy.node
 from softgrip_ros.nodes import _common
 
@@ -143,10 +146,28 @@ def _start_and_interrupt(bound_s: float, teardown_s: float):
     return child.returncode, '\n'.join(lines) + '\n' + out, err
 
 
-def test_signals_during_a_teardown_are_ignored_and_the_handlers_given_back():
+def test_signals_during_a_teardown_are_ignored_and_stay_ignored_to_the_exit():
     code, out, err = _start_and_interrupt(bound_s=5.0, teardown_s=1.0)
     assert code == 0, (out, err)
     assert 'destroyed' in out and 'handlers True True' in out, (out, err)
+
+
+@pytest.mark.parametrize('gap_s', [0.0, 0.02, 0.05, 0.1, 0.2])
+def test_a_second_sigint_on_the_way_out_leaves_the_exit_status_0(gap_s):
+    # `ros2 launch` in a terminal, Ctrl-C: the terminal's SIGINT reaches every node, then
+    # launch sends each its own. The second one once ended the node by SIGINT (exit -2).
+    import signal
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, '-c', TEARDOWN_CHILD, '1.0', '0.0'],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == 'up'
+    child.send_signal(signal.SIGINT)
+    time.sleep(gap_s)
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=60)
+    assert child.returncode == 0, (out, err)
 
 
 def test_a_teardown_that_hangs_dumps_its_stacks_and_exits_1():
