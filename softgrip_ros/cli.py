@@ -436,8 +436,10 @@ def _suite_for(args: argparse.Namespace, log_dir: Path) -> Any:
         if args.config is not None:
             raise ConfigError('--config goes with --fake; with --rig, the ports file names the '
                               "estimator's rig_file")
-        specs = rig_suite(load_rig_ports(args.rig))
-        return Suite(specs, log_dir, new_session=True)
+        ports = load_rig_ports(args.rig)
+        if ports.rig_file:
+            load_rig(ports.rig_file)  # a bad file is one line here, not an estimator given up
+        return Suite(rig_suite(ports), log_dir, new_session=True)
     rig_file = _rig_path(args) if args.config is not None else ''
     if rig_file:
         load_rig(rig_file)  # a bad file is one line here, not a fake rig that will not start
@@ -460,32 +462,48 @@ def cmd_up(args: argparse.Namespace) -> int:
     stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())
     log_dir = (Path(args.log_dir).expanduser() if args.log_dir
                else Path.home() / '.local/state/softgrip_ros/up' / stamp)
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        (log_dir / '.softgrip-up').touch()
+    except OSError as exc:
+        raise ConfigError(f'--log-dir {log_dir}: cannot write there: '
+                          f'{exc.strerror or exc}') from None
     suite = _suite_for(args, log_dir)
     stop = threading.Event()
+    # SIGHUP too: a closed terminal or a dropped ssh session stops the suite in order, rather
+    # than every node at once by the signal Linux sends them when this process dies.
+    stop_signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    # What is printed may go to a pipe that a Ctrl-C has just closed (`softgrip up | tee`):
+    # a line that cannot be written must never cut the safe stop short.
+    def say(line: str) -> None:
+        try:
+            print(f'{PROG} up: {line}', flush=True)
+        except OSError:
+            pass
+
+    def shout(line: str) -> None:
+        try:
+            print(line, file=sys.stderr, flush=True)
+        except OSError:
+            pass
 
     def request_stop(signum: int, _frame: Any) -> None:
         if stop.is_set():
-            print(f'{PROG} up: already stopping: controllers first, then the rest',
-                  file=sys.stderr)
+            shout(f'{PROG} up: already stopping: controllers first, then the rest')
         stop.set()
-    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def say(line: str) -> None:
-        print(f'{PROG} up: {line}', flush=True)
-
-    def shout(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
+    previous = {s: signal.signal(s, request_stop) for s in stop_signals}
 
     supervisor = Supervisor(suite, say=say, shout=shout)
     where = f'the rig in {args.rig}' if args.rig else 'the fake rig'
     say(f'starting {len(suite.specs)} nodes on {where}; logs in {log_dir}')
     try:
-        supervisor.start()
-        say('all nodes running; Ctrl-C stops them, the force controllers first')
+        if supervisor.start(stop.is_set):
+            say('all nodes running; Ctrl-C stops them, the force controllers first')
         while not stop.wait(0.25):
             supervisor.check()
     finally:
-        say('stopping: the force controllers first, each zeroing its motor')
+        # Ctrl-C from here on is the stop already under way (request_stop says so).
         codes = supervisor.stop()
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -513,15 +531,18 @@ def cmd_calibrate_sensors(args: argparse.Namespace) -> int:
         print(prompt, end='', flush=True)
         line = sys.stdin.readline()
         if not line:
-            raise SoftgripError('stdin closed before the walk-through ended: nothing was '
-                                'changed after the last step shown')
+            raise SoftgripError('stdin closed before the walk-through ended: the steps shown '
+                                'as done are saved, the rest left as they were')
         if not sys.stdin.isatty():
             print()  # a scripted answer echoes nothing: end the prompt's line
         return line
 
     with ros_node('softgrip_calibrate_sensors') as node:
         services = RosSensorServices(node)
-        services.check()
+        services.check(fake=args.fake)
+        if services.fake and not args.fake:
+            print('a fake rig is in this ROS domain: it stands in for the boards and hangs '
+                  'the weights itself', flush=True)
         outcomes = walk_through(services, ask, lambda line: print(line, flush=True))
     text, ok = summary(outcomes, files)
     print(text)
@@ -562,7 +583,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
 
         from softgrip_ros.devices.calibration import load_calibration, load_load_cell_calibration
 
-        port_findings = doctor.check_ports(ports)
+        port_findings = doctor.check_ports(ports, fake=args.fake)
         findings += port_findings
         unusable = [f.subject for f in port_findings if f.level != doctor.OK]
         if any(name != 'fake_rig' for name in running):

@@ -24,7 +24,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from softgrip_ros.bringup.description import CONTROLLERS, FAKE_RIG, START_ORDER
 from softgrip_ros.bringup.sensor_calibration import require_services
-from softgrip_ros.errors import SoftgripError
+from softgrip_ros.errors import ConfigError, SoftgripError, one_line
 from softgrip_ros.ros_rig import call_with_resend
 
 #: A tare, a span or a gyro calibration collects about a second of samples; a loaded machine
@@ -37,7 +37,11 @@ DISCOVERY_S = 10.0
 def ros_node(name: str) -> Iterator[Node]:
     """Yield a node of its own context, spun in a thread; everything is torn down after."""
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's refusal: a ROS_DOMAIN_ID that is not a number, ...
+        raise ConfigError(f'cannot start ROS here: {one_line(str(exc), 200)} (check '
+                            'ROS_DOMAIN_ID and the other ROS_ variables)') from None
     node = rclpy.create_node(name, context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -74,25 +78,46 @@ class RosSensorServices:
                         for name in CONTROLLERS}
         self.fake = False
 
-    def check(self) -> None:
-        """Fail in one line unless the sensors' services are up; note a fake rig."""
+    def check(self, fake: bool) -> None:
+        """Fail in one line unless the sensors' services are up (and, with ``fake``, the rig).
+
+        A fake rig in the graph hangs the weights itself: asked for (``--fake``), it must be
+        there; found beside ``--rig``, it is the rig's stand-in (its ptys as the boards).
+        """
         deadline = time.monotonic() + DISCOVERY_S
         needed = [*self._trigger.values(), *self._span.values()]
         while time.monotonic() < deadline and not all(c.service_is_ready() for c in needed):
             time.sleep(0.1)
         require_services([c.srv_name for c in needed if not c.service_is_ready()])
-        self.fake = self._params[FAKE_RIG].wait_for_service(timeout_sec=1.0)
+        self.fake = self._params[FAKE_RIG].wait_for_service(
+            timeout_sec=DISCOVERY_S if fake else 1.0)
+        if fake and not self.fake:
+            raise SoftgripError('--fake, but no fake rig in this ROS domain (no '
+                                '/fake_rig/set_parameters): start it with softgrip up --fake')
 
-    def disable_controllers(self) -> None:
-        """Disable both controllers where they run; a controller that refuses is an error."""
+    def disable_controllers(self) -> list[str]:
+        """Disable every controller in the graph; one that does not disable is an error.
+
+        A controller whose node is in the graph must answer, however long its service takes
+        to be found; one whose node is not there drives no motor. Returns what was done.
+        """
+        running = {name for name, _ in self.node.get_node_names_and_namespaces()}
+        done = []
         for name, client in self._enable.items():
-            if not client.wait_for_service(timeout_sec=2.0):
-                continue  # not running: its motor is not driven
+            present = name in running
+            if not client.wait_for_service(timeout_sec=DISCOVERY_S if present else 2.0):
+                if present:
+                    raise SoftgripError(f'{name} runs, but its ~/enable service was not found '
+                                        f'in {DISCOVERY_S:.0f} s: it could not be disabled')
+                done.append(f'{name} is not running')
+                continue
             answer = call_with_resend(client, SetBool.Request(data=False), 5.0,
                                       resend_every=0.5)
             if answer is None or not answer.success:
                 raise SoftgripError(f'{name} did not disable: '
                                     f'{"no answer" if answer is None else answer.message}')
+            done.append(f'{name} disabled: {answer.message}')
+        return done
 
     def _call(self, client, what: str) -> tuple[bool, str]:
         # Sent again only after 5 s without an answer: a second tare or span of the same

@@ -242,3 +242,42 @@ def test_no_argument_list_gives_a_traceback(capsys, command, words):
     code, out, err = run(capsys, *command, *words)
     assert code in (0, 1, 2) and 'Traceback' not in err
     assert code == 0 or err.count('\n') == 1, err
+
+
+# The bring-up commands (docs/BRINGUP.md): bad input is one line before anything starts.
+
+@pytest.mark.parametrize('argv, fragment', [
+    (['up', '--rig', 'missing.yaml'], 'cannot read ports file missing.yaml'),
+    (['up', '--rig', ''], '--rig needs a ports file'),
+    (['up', '--fake', '--log-dir', ''], '--log-dir needs a folder'),
+    (['up', '--fake', '--config', 'missing_rig.yaml'], 'cannot read rig description'),
+    (['doctor', '--rig', 'missing.yaml'], 'cannot read ports file missing.yaml'),
+    (['calibrate-sensors', '--rig', 'missing.yaml'], 'cannot read ports file missing.yaml'),
+])
+def test_bring_up_commands_refuse_bad_input_in_one_line(capsys, tmp_path, argv, fragment):
+    code, _, err = run(capsys, *argv)
+    assert_one_line(code, err, fragment)
+
+
+def test_up_with_a_config_beside_a_ports_file_or_an_unwritable_log_dir_is_one_line(
+        capsys, tmp_path):
+    ports = tmp_path / 'ports.yaml'
+    ports.write_text(cli_ports_text())
+    code, _, err = run(capsys, 'up', '--rig', ports, '--config', 'x.yaml')
+    assert_one_line(code, err, '--config goes with --fake')
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('')
+    code, _, err = run(capsys, 'up', '--rig', ports, '--log-dir', blocker / 'logs')
+    assert_one_line(code, err, 'cannot write there')
+    broken = tmp_path / 'broken_rig.yaml'
+    broken.write_text('object: [1\n')
+    ports.write_text(cli_ports_text(rig_file=str(broken)))
+    code, _, err = run(capsys, 'up', '--rig', ports)
+    assert_one_line(code, err, 'broken_rig.yaml')
+
+
+def cli_ports_text(**extra) -> str:
+    return yaml.safe_dump({
+        'imu': {'transport': 'i2c'},
+        **{name: {'port': f'/dev/softgrip/{name}'} for name in
+           ('load_cell_grasp', 'load_cell_push', 'motor_grasp', 'motor_push')}, **extra})

@@ -16,8 +16,6 @@ from pathlib import Path
 import sys
 from typing import Any
 
-import yaml
-
 from softgrip_ros.bringup.rig_ports import IMU, RigPorts
 from softgrip_ros.errors import ConfigError, SoftgripError
 
@@ -28,8 +26,8 @@ FAKE_RIG = 'fake_rig'
 CONTROLLERS = ('grasp_force_controller', 'push_force_controller')
 ESTIMATOR = 'stiffness_estimator'
 #: Every node of the suite, in the order it starts: the devices (the fake rig first, whose
-#: ports the drivers open), the sensors, the estimator, and the controllers last, once the
-#: force they close the loop on is flowing.
+#: ports the drivers open), the sensors, the estimator, and the controllers last (they start
+#: disabled, and refuse ~/enable until a force sample has come).
 START_ORDER = (FAKE_RIG, 'imu_driver', 'grasp_load_cell', 'push_load_cell', ESTIMATOR,
                *CONTROLLERS)
 #: The order the suite stops in.
@@ -94,17 +92,16 @@ class NodeSpec:
 
 
 def parameter_text(value: ParamValue) -> str:
-    """Return a value as ``-p name:=<text>`` reads it back: YAML, strings quoted when needed.
+    """Return a value as ``-p name:=<text>`` reads it back: YAML, every string quoted.
 
-    A string that YAML would read as something else (``''``, ``true``, ``0123``, ``1e3``) is
-    quoted, so a port or path arrives as the text it is.
+    rcl reads an unquoted value by rules of its own (``1e3`` and ``nan`` as numbers, ``y`` and
+    ``n`` as booleans), so a string is always single-quoted: a port or path arrives as the
+    text it is.
     """
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (int, float)):
         return repr(value)
-    if value and yaml.safe_load(value) == value and ':' not in value and '#' not in value:
-        return value
     return "'" + value.replace("'", "''") + "'"
 
 

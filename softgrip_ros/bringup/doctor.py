@@ -145,11 +145,19 @@ def check_domain(running: list[str], domain: str) -> list[Finding]:
 
 
 def check_ports(ports: RigPorts, access: Callable[[str, int], bool] = os.access,
-                exists: Callable[[str], bool] = os.path.exists) -> list[Finding]:
-    """Check that every board's port exists and that this user may open it."""
+                exists: Callable[[str], bool] = os.path.exists,
+                fake: bool = False) -> list[Finding]:
+    """Check that every board's port exists and that this user may open it.
+
+    ``fake``: the ports are the fake rig's, and a missing one means it is not running.
+    """
     findings = []
     for name, port in ports.serial_ports().items():
-        if not exists(port):
+        if not exists(port) and fake:
+            findings.append(Finding('ports', name, FAIL, f'{port} does not exist: the fake rig '
+                                    'is not running (softgrip up --fake, or ros2 run '
+                                    'softgrip_ros fake_rig)'))
+        elif not exists(port):
             findings.append(Finding('ports', name, FAIL, f'{port} does not exist: plug the '
                                     'board in; with /dev/softgrip/ names, install the udev '
                                     'rules and set its serial number (docs/HARDWARE.md); '
@@ -160,6 +168,28 @@ def check_ports(ports: RigPorts, access: Callable[[str, int], bool] = os.access,
         else:
             findings.append(Finding('ports', name, OK, f'{port} can be opened'))
     return findings
+
+
+def port_holders(port: str, proc: Path = Path('/proc')) -> list[str]:
+    """Return 'pid (command)' of each process that has ``port`` open (Linux /proc).
+
+    The drivers do not lock their ports, so the doctor looks before it opens one: opening an
+    Uno's port resets the board, and a second reader splits its bytes with the first.
+    """
+    target = os.path.realpath(port)
+    holders = []
+    for fds in proc.glob('[0-9]*/fd'):
+        try:
+            opened = {os.path.realpath(fd) for fd in fds.iterdir()}
+            # A pseudo-terminal's own other end (the fake rig, simavr's UART bridge) holds
+            # the master and keeps the port itself open: it is the board, not a reader.
+            if target in opened and not (target.startswith('/dev/pts/')
+                                         and '/dev/ptmx' in opened):
+                command = (fds.parent / 'comm').read_text().strip()
+                holders.append(f'{fds.parent.name} ({command})')
+        except OSError:
+            continue  # gone meanwhile, or not ours to read
+    return holders
 
 
 def listen(port: SerialPort, seconds: float, clock: Callable[[], float] = time.monotonic
@@ -225,11 +255,19 @@ def _sketch(kind: str) -> str:
 
 
 def check_boards(ports: RigPorts, open_port: Callable[[str], SerialPort],
-                 seconds: float = LISTEN_S, skip: Iterable[str] = ()) -> list[Finding]:
-    """Listen to every board at once (each opened port resets its board); judge what it sends."""
+                 seconds: float = LISTEN_S, skip: Iterable[str] = (),
+                 holders: Callable[[str], list[str]] = port_holders) -> list[Finding]:
+    """Listen to every board at once (each opened port resets its board); judge what it sends.
+
+    A port another process has open is not opened: it is named with that process.
+    """
     skipped = set(skip)
 
     def one(name: str, port: str) -> Finding:
+        if busy := holders(port):
+            return Finding('boards', name, FAIL, f'{port} is open in {", ".join(busy)}: stop '
+                           'it first (a running suite, a serial terminal); two readers split '
+                           'the bytes, and an Uno resets when its port opens')
         try:
             link = open_port(port)
         except (OSError, SoftgripError) as exc:
@@ -266,8 +304,9 @@ def check_i2c(ports: RigPorts, open_bus: Callable[[int], I2cBus],
     try:
         handle = open_bus(bus)
     except PermissionError:
-        return [Finding('i2c', IMU, FAIL, f'{device}: this user may not open it: sudo usermod '
-                        '-aG i2c $USER, then log in again')]
+        return [Finding('i2c', IMU, FAIL, f'{device}: this user may not open it: sudo groupadd '
+                        '-f i2c; sudo usermod -aG i2c $USER (and the udev rules, '
+                        'docs/HARDWARE.md), then log in again')]
     except OSError as exc:
         return [Finding('i2c', IMU, FAIL, f'{device}: cannot open: {exc.strerror or exc}')]
     try:
@@ -305,9 +344,15 @@ def check_calibrations(ports: RigPorts, load: Callable[[str, str], Any],
                                     f'calibrate first ({fix})'))
             continue
         try:
-            load('imu' if name == IMU else 'load_cell', path)
+            calibration = load('imu' if name == IMU else 'load_cell', path)
         except SoftgripError as exc:
             findings.append(Finding('calibration', name, FAIL, f'{exc}; calibrate again ({fix})'))
+            continue
+        missing = [step for step in ('tared', 'spanned')
+                   if name != IMU and not getattr(calibration, step, 'yes')]
+        if missing:
+            findings.append(Finding('calibration', name, WARN, f'{path} was never '
+                                    f'{" or ".join(missing)}: its scale is a guess ({fix})'))
             continue
         age_days = (now - Path(path).stat().st_mtime) / 86400.0
         if age_days > STALE_CALIBRATION_DAYS:

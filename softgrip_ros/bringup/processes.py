@@ -75,12 +75,23 @@ class Suite:
         self.ports_dir = ports_dir
         self.processes: dict[str, NodeProcess] = {}
 
-    def start(self, timeout: float = 60.0) -> None:
-        """Start every node in order; after a fake rig, wait for its ports."""
+    def start(self, timeout: float = 60.0, should_stop: Callable[[], bool] | None = None,
+              started: Callable[[str], None] | None = None) -> bool:
+        """Start every node in order; after a fake rig, wait for its ports.
+
+        ``should_stop`` is asked before each node (a Ctrl-C while the suite starts: the nodes
+        not yet started are left out) and ``started`` hears each node's name once it is
+        started. Returns whether every node was started.
+        """
         for spec in self.specs:
+            if should_stop is not None and should_stop():
+                return False
             self.start_node(spec)
             if spec.role == 'rig':
-                self._wait_for_ports(spec.name, timeout)
+                self._wait_for_ports(spec.name, timeout, should_stop)
+            if started is not None:
+                started(spec.name)
+        return True
 
     def start_node(self, spec: NodeSpec) -> NodeProcess:
         """Start one node (its log begins afresh)."""
@@ -112,11 +123,14 @@ class Suite:
             raise SoftgripError(f'{node} is still running')
         self._launch(entry, 'a')
 
-    def _wait_for_ports(self, rig: str, timeout: float) -> None:
+    def _wait_for_ports(self, rig: str, timeout: float,
+                        should_stop: Callable[[], bool] | None = None) -> None:
         if self.ports_dir is None:
             return
         deadline = time.monotonic() + timeout
         while not (self.ports_dir / FAKE_RIG_PORTS[-1]).exists():
+            if should_stop is not None and should_stop():
+                return
             if not self.processes[rig].running():
                 raise SoftgripError(f'the fake rig exited: {self.tail(rig)}')
             if time.monotonic() > deadline:
@@ -159,7 +173,10 @@ class Suite:
         for name in order:
             codes[name] = self.stop_node(name, timeout)
             if on_stopped is not None:
-                on_stopped(name, codes[name])
+                try:
+                    on_stopped(name, codes[name])
+                except Exception:  # noqa: BLE001 - a report must never stop the next node's stop
+                    pass
             time.sleep(STOP_SETTLE_S)  # its goodbye is read by the rest before the next goes
         return codes
 

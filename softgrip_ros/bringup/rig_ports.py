@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+import os
 from pathlib import Path
 from typing import Any
 
@@ -140,12 +141,22 @@ def parse_rig_ports(data: Any, source: str = 'rig_ports.yaml') -> RigPorts:
             else None
         if port is None:
             continue
-        key = str(Path(port).expanduser())
+        # Compared where they lead: /dev/softgrip/x and the by-id link to the same tty are one.
+        key = os.path.realpath(Path(port).expanduser())
         if key in seen:
             raise r.fail(f'{name}.port', f'{port} is also the port of {seen[key]}: each board '
                          'needs its own port (one node opens each)')
         seen[key] = name
-    rig_file = top.get('rig_file') or ''
+    files: dict[str, str] = {}
+    for name, entry in boards.items():
+        path = entry.get('calibration_file', '')
+        if path and path in files:
+            raise r.fail(f'{name}.calibration_file', f'{path} is also the calibration file of '
+                         f'{files[path]}: each sensor would overwrite the other')
+        files[path] = name
+    rig_file = top.get('rig_file')
+    if rig_file is None:
+        rig_file = ''
     if not isinstance(rig_file, str):
         raise r.fail('rig_file', f'must be a file path or empty, got {shown(rig_file)}')
     return RigPorts(boards, str(Path(rig_file).expanduser()) if rig_file else '', source)

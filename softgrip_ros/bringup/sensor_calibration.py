@@ -35,8 +35,8 @@ _WEIGHT = re.compile(r'^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(n|kg|g)?\s*$
 class SensorServices(Protocol):
     """What the walk-through asks of the running suite."""
 
-    def disable_controllers(self) -> None:
-        """Disable both force controllers (their motors to zero); raise if one refuses."""
+    def disable_controllers(self) -> list[str]:
+        """Disable both force controllers (motors to zero); raise if one refuses; say what."""
 
     def tare(self, cell: str) -> tuple[bool, str]:
         """Tare one cell; return the node's success and message."""
@@ -85,7 +85,8 @@ def walk_through(services: SensorServices, ask: Callable[[str], str],
     ``attempts`` times; the outcomes of every sensor are returned whatever happened.
     """
     say('disabling both force controllers first: their motors go to zero')
-    services.disable_controllers()
+    for line in services.disable_controllers():
+        say(f'  {line}')
     outcomes: list[Outcome] = []
 
     def attempt(sensor: str, step: str, action: Callable[[], tuple[bool, str]],
@@ -114,11 +115,17 @@ def walk_through(services: SensorServices, ask: Callable[[str], str],
                 break
             except ConfigError as exc:
                 say(f'  {exc}')
-        if services.hang(cell, newtons):
+        hung = services.hang(cell, newtons)
+        if hung:
             say(f'  the fake rig hangs {newtons:g} N on the {short} cell itself')
-        attempt(cell, 'span', lambda cell=cell, n=newtons: services.span(cell, n),
-                'let the weight hang still')
-        if services.hang(cell, 0.0):
+        try:
+            attempt(cell, 'span', lambda cell=cell, n=newtons: services.span(cell, n),
+                    'let the weight hang still')
+        finally:
+            # Whatever ended the span (an answer, EOF, Ctrl-C), no weight stays hung.
+            if hung:
+                services.hang(cell, 0.0)
+        if hung:
             say(f'  the fake rig takes the weight off the {short} cell')
         else:
             ask(f'take the weight off the {short} cell, then press Enter ')

@@ -61,11 +61,18 @@ class Supervisor:
         line = f'{name:<24} {state:<10} pid {pid!s:<8}'
         self.say((line + (f' {detail}' if detail else '')).rstrip())
 
-    def start(self) -> None:
-        """Start every node in the suite's order, a status line for each."""
-        self.suite.start()
-        for spec in self.suite.specs:
-            self._status(spec.name, 'running', f'log {self.suite.processes[spec.name].log}')
+    def start(self, should_stop: Callable[[], bool] | None = None) -> bool:
+        """Start every node in the suite's order, a status line for each as it starts.
+
+        A node that is already gone is not said to run: the next :meth:`check` handles it.
+        Returns whether every node started and runs.
+        """
+        def started(name: str) -> None:
+            entry = self.suite.processes[name]
+            if entry.running():
+                self._status(name, 'running', f'log {entry.log}')
+        complete = self.suite.start(should_stop=should_stop, started=started)
+        return complete and not self.suite.dead()
 
     def check(self) -> list[str]:
         """Look at every node once; restart what may be restarted; return the nodes down."""
@@ -110,6 +117,8 @@ class Supervisor:
 
     def stop(self) -> dict[str, int | None]:
         """Stop every node, controllers first; a status line each; return the exit codes."""
+        self.say('stopping: the force controllers first, each zeroing its motor')
+
         def stopped(name: str, code: int | None) -> None:
             self._status(name, 'stopped', f'exit {code}' if code is not None
                          else 'did not stop in time: killed')

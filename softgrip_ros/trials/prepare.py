@@ -56,8 +56,8 @@ class PreparedTrial:
         return {f'softgrip.{k}': v if isinstance(v, str) else json.dumps(v)
                 for k, v in self.metadata.items()}
 
-#: Topics under this prefix are the fake rig's ground truth.
-FAKE_POSE_PREFIX = '/fake_rig/'
+#: A topic with this in its name is the fake rig's ground truth (in a namespace or not).
+FAKE_POSE_PART = '/fake_rig/'
 
 
 def prepare_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str | None,
@@ -90,7 +90,7 @@ def prepare_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file:
         'rigs': rig_texts,
         # The fake rig's ground truth as the measured pose means a simulation, whoever
         # started the suite (`trial run --fake`, or `softgrip up --fake` beforehand).
-        'mode': 'fake' if fake or pose_topic.startswith(FAKE_POSE_PREFIX) else 'rig',
+        'mode': 'fake' if fake or FAKE_POSE_PART in pose_topic else 'rig',
         'suite': 'started by the trial' if fake else 'already running',
         'fake_stiffness_scale': str(fake_stiffness_scale) if fake else 'n/a',
         'pose_topic': pose_topic,

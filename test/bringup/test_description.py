@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize('value', ['', 'true', '0123', '1e3', 'fake_rig:imu', "it's", '#x',
-                                   '/dev/ttyUSB0', 'a b'])
+                                   '/dev/ttyUSB0', 'a b', 'y', 'nan', '@x', '*x', '!x'])
 def test_a_text_parameter_reads_back_as_the_same_text(value):
     # What rcl does with `-p name:=<text>`: the text is read as YAML.
     assert yaml.safe_load(parameter_text(value)) == value
@@ -84,6 +84,9 @@ def test_the_command_line_names_the_node_its_file_and_its_settings(tmp_path):
                     '__node:=grasp_load_cell', '--params-file', '/x/load_cells.yaml', '-p',
                     "port:='fake_rig:load_cell_grasp'", '-p', "calibration_file:=''", '-r',
                     'a:=/b']
+    # Every text is quoted: rcl would read y, nan or 1e3 unquoted as a bool or a number.
+    assert [parameter_text(t) for t in ('y', 'nan', '1e3', "it's")] == [
+        "'y'", "'nan'", "'1e3'", "'it''s'"]
 
 
 def test_unknown_nodes_and_parameters_for_absent_nodes_are_refused(tmp_path):

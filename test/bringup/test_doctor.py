@@ -113,6 +113,17 @@ def test_ports_missing_or_forbidden_fail_with_their_fix(tmp_path):
     assert by['load_cell_push'].level == FAIL and 'usermod -aG dialout' in \
         by['load_cell_push'].message
     assert by['motor_grasp'].level == OK and 'imu' not in by   # the IMU is on I2C here
+    fake = doctor.check_ports(ports(tmp_path), exists=lambda p: False, fake=True)
+    assert all('the fake rig is not running' in f.message for f in fake)
+
+
+def test_the_processes_that_hold_a_port_are_found(tmp_path):
+    port = tmp_path / 'ttyFAKE'
+    port.touch()
+    assert doctor.port_holders(str(port)) == []
+    with open(port) as held:
+        assert held and any(h.startswith(f'{os.getpid()} (') for h in
+                            doctor.port_holders(str(port)))
 
 
 # 5. boards --------------------------------------------------------------------------------
@@ -166,11 +177,16 @@ def test_boards_are_listened_to_and_closed_and_an_unopenable_one_fails(tmp_path)
         return opened[path]
     checked = {f.subject: f for f in doctor.check_boards(
         ports(tmp_path, imu={'transport': 'serial', 'port': '/dev/x'}), open_port,
-        seconds=0.05, skip=['imu'])}
+        seconds=0.05, skip=['imu'],
+        holders=lambda p: ['4242 (minicom)'] if 'motor_grasp' in p else [])}
     assert set(checked) == {'load_cell_grasp', 'load_cell_push', 'motor_grasp', 'motor_push'}
+    # A port another process holds is named, and never opened (an Uno would reset).
+    assert checked['motor_grasp'].level == FAIL and 'is open in 4242 (minicom)' in \
+        checked['motor_grasp'].message
+    assert '/dev/softgrip/motor_grasp' not in opened
     assert checked['motor_push'].level == FAIL and 'Permission denied' in \
         checked['motor_push'].message
-    assert checked['motor_grasp'].level == OK and checked['load_cell_grasp'].level == OK
+    assert checked['load_cell_grasp'].level == OK
     assert all(port.closed for port in opened.values())
 
 
@@ -193,7 +209,7 @@ class Bus:
 @pytest.mark.parametrize('exists, bus, level, message', [
     (True, Bus(0x68), OK, 'MPU6050 at 0x68 on /dev/i2c-1'),
     (False, Bus(0x68), FAIL, '/dev/i2c-1 does not exist: enable I2C'),
-    (True, PermissionError(errno.EACCES, 'denied'), FAIL, 'usermod -aG i2c'),
+    (True, PermissionError(errno.EACCES, 'denied'), FAIL, 'groupadd -f i2c; sudo usermod -aG i2c'),
     (True, Bus(OSError(errno.EREMOTEIO, 'Remote I/O error')), FAIL,
      'no answer at 0x68 on /dev/i2c-1 (Remote I/O error): check SDA, SCL'),
     (True, Bus(0x70), FAIL, 'WHO_AM_I at 0x68 is 0x70'),
@@ -223,7 +239,9 @@ def load(kind: str, path: str):
 
 def test_calibrations_missing_broken_old_or_good(tmp_path):
     save_calibration(ImuCalibration(samples=1000), tmp_path / 'imu.yaml')
-    save_calibration(LoadCellCalibration(-35000.0, 20000.0), tmp_path / 'grasp.yaml')
+    save_calibration(LoadCellCalibration(-35000.0, 20000.0, tared='2026-12-01T10:00:00Z',
+                                         spanned='2026-12-01T10:01:00Z'),
+                     tmp_path / 'grasp.yaml')
     (tmp_path / 'push.yaml').write_text('softgrip_load_cell_calibration: [1, 2\n')
     old = time.time() - 40 * 86400
     os.utime(tmp_path / 'grasp.yaml', (old, old))
@@ -238,6 +256,12 @@ def test_calibrations_missing_broken_old_or_good(tmp_path):
     (tmp_path / 'imu.yaml').unlink()
     by = {f.subject: f for f in doctor.check_calibrations(rig, load)}
     assert by['imu'].level == FAIL and 'does not exist: calibrate first' in by['imu'].message
+    # A tare alone leaves the scale the params file's guess.
+    save_calibration(LoadCellCalibration(-35000.0, 20000.0, tared='2026-12-01T10:00:00Z'),
+                     tmp_path / 'push.yaml')
+    by = {f.subject: f for f in doctor.check_calibrations(rig, load)}
+    assert by['load_cell_push'].level == WARN and 'was never spanned' in \
+        by['load_cell_push'].message
 
 
 def test_a_sensor_without_a_calibration_file_warns(tmp_path):

@@ -70,6 +70,11 @@ def test_a_serial_imu_is_one_of_the_serial_ports():
      'motor_push.port: /dev/softgrip/motor_grasp is also the port of motor_grasp'),
     ({'load_cell_push__port': '/dev/softgrip/load_cell_grasp'},
      'load_cell_push.port: /dev/softgrip/load_cell_grasp is also the port of load_cell_grasp'),
+    ({'load_cell_push__calibration_file': '/cal/x.yaml',
+      'load_cell_grasp__calibration_file': '/cal/x.yaml'},
+     'load_cell_push.calibration_file: /cal/x.yaml is also the calibration file of '
+     'load_cell_grasp'),
+    ({'rig_file': 0}, 'rig_file: must be a file path or empty, got 0'),
 ])
 def test_each_mistake_is_one_line_naming_the_key(changes, message):
     with pytest.raises(ConfigError) as caught:
@@ -90,3 +95,12 @@ def test_a_broken_file_is_one_line(tmp_path, content, message):
         load_rig_ports(path)
     with pytest.raises(ConfigError, match='cannot read ports file'):
         load_rig_ports(tmp_path / 'missing.yaml')
+
+
+def test_two_names_for_one_port_are_one_port(tmp_path):
+    tty = tmp_path / 'ttyACM0'
+    tty.touch()
+    link = tmp_path / 'by-id-link'
+    link.symlink_to(tty)
+    with pytest.raises(ConfigError, match=f'{link} is also the port of load_cell_grasp'):
+        parse_rig_ports(with_(load_cell_grasp__port=str(tty), load_cell_push__port=str(link)))

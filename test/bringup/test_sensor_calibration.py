@@ -28,8 +28,9 @@ class Services:
             return False, f'{key}: not steady'
         return True, message
 
-    def disable_controllers(self) -> None:
+    def disable_controllers(self) -> list[str]:
         self.calls.append(('disable',))
+        return ['grasp_force_controller disabled: disabled: command zero']
 
     def tare(self, cell):
         self.calls.append(('tare', cell))
@@ -85,6 +86,20 @@ def test_on_the_fake_rig_the_weights_are_hung_and_taken_off_for_the_operator():
         ('span', 'grasp_load_cell', 10.0)) < services.calls.index(
         ('hang', 'grasp_load_cell', 0.0))
     assert not any('take the weight off' in p for p in prompts)
+
+
+def test_a_weight_hung_by_the_fake_rig_is_taken_off_whatever_ends_the_span():
+    services = Services(fake=True)
+
+    def interrupted(cell, newtons):
+        services.calls.append(('span', cell, newtons))
+        raise KeyboardInterrupt
+    services.span = interrupted
+    ask, _ = scripted()
+    with pytest.raises(KeyboardInterrupt):
+        walk_through(services, ask, lambda _line: None)
+    assert services.calls[-2:] == [('span', 'grasp_load_cell', 10.0),
+                                   ('hang', 'grasp_load_cell', 0.0)]
 
 
 def test_a_refused_step_is_offered_again_and_a_failure_is_reported():

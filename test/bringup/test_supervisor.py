@@ -28,10 +28,21 @@ class FakeSuite:
         self.processes: dict[str, NodeProcess] = {}
         self.restarts: list[str] = []
 
-    def start(self) -> None:
+    def __post_start__(self, name: str) -> None:
+        """Hear of each node as it starts; a test replaces this to kill one at once."""
+
+    def start(self, should_stop=None, started=None) -> bool:
         for i, spec in enumerate(self.specs):
+            if should_stop is not None and should_stop():
+                return False
             self.processes[spec.name] = NodeProcess(spec.name, [], f'/logs/{spec.name}.log',
                                                     spec, FakeProcess(100 + i))
+            self.__post_start__(spec.name)
+            started(spec.name)
+        return True
+
+    def dead(self) -> list[str]:
+        return [n for n, e in self.processes.items() if e.process.returncode is not None]
 
     def restart(self, name: str) -> None:
         self.restarts.append(name)
@@ -51,11 +62,15 @@ class FakeSuite:
         return codes
 
 
-def make(clock):
+def make(clock, *, dies_at_start: str = '', stop_after: int = 0):
     suite = FakeSuite(fake_suite('/run'))
+    if dies_at_start:
+        suite.__post_start__ = lambda name: name == dies_at_start and suite.die(name, 1)
     said, shouted = [], []
     supervisor = Supervisor(suite, say=said.append, shout=shouted.append, clock=clock)
-    supervisor.start()
+    asked = iter(range(10**6))
+    supervisor.started = supervisor.start(
+        (lambda: next(asked) >= stop_after) if stop_after else None)
     return suite, supervisor, said, shouted
 
 
@@ -63,6 +78,21 @@ def test_one_status_line_per_node_at_the_start():
     suite, _, said, _ = make(lambda: 0.0)
     assert [line.split()[:2] for line in said] == [[s.name, 'running'] for s in suite.specs]
     assert 'pid 100' in said[0] and '/logs/fake_rig.log' in said[0]
+
+
+def test_a_node_dead_at_its_start_is_not_said_to_run_and_is_restarted_at_the_first_check():
+    suite, supervisor, said, _ = make(lambda: 0.0, dies_at_start='imu_driver')
+    assert supervisor.started is False
+    assert 'imu_driver' not in [line.split()[0] for line in said]
+    supervisor.check()
+    assert suite.restarts == ['imu_driver']
+
+
+def test_a_stop_asked_for_while_the_suite_starts_leaves_the_rest_unstarted():
+    suite, supervisor, said, _ = make(lambda: 0.0, stop_after=3)
+    assert supervisor.started is False
+    assert list(suite.processes) == ['fake_rig', 'imu_driver', 'grasp_load_cell']
+    assert 'grasp_force_controller' not in suite.processes
 
 
 def test_a_dead_sensor_is_restarted_and_said_to_run_again():
@@ -112,5 +142,6 @@ def test_the_stop_reports_each_exit_as_it_happens():
     suite, supervisor, said, _ = make(lambda: 0.0)
     codes = supervisor.stop()
     assert list(codes) == ['grasp_force_controller', 'push_force_controller', 'fake_rig']
+    assert said[-4].startswith('stopping: the force controllers first')
     assert [line.split()[:2] for line in said[-3:]] == [[n, 'stopped'] for n in codes]
     assert all(line.endswith('exit 0') for line in said[-3:])

@@ -120,16 +120,28 @@ def trial(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
 
 
+def enable_both(watch: MotorWatch) -> None:
+    """Enable both controllers (at their setpoint, 0 N unless one is published)."""
+    for name, client in watch.disable.items():
+        assert client.wait_for_service(timeout_sec=10.0), name
+        answers: list = []
+
+        def enabled(client=client, answers=answers) -> bool:
+            # Refused until the controller's own subscription has its first force sample.
+            future = client.call_async(SetBool.Request(data=True))
+            if wait_for(future.done, 5):
+                answers.append(future.result())
+            return bool(answers) and answers[-1].success
+        assert wait_for(enabled, 30), (name, answers[-1:])
+
+
 def drive_both(context, watch: MotorWatch) -> None:
     """Enable both controllers with a setpoint, and wait until both motors push."""
     node = rclpy.create_node('up_setpoints', context=context)
     publishers = {name: node.create_publisher(Float64, f'/{name}/setpoint', 10)
                   for name in CONTROLLERS}
     try:
-        for name, client in watch.disable.items():
-            assert client.wait_for_service(timeout_sec=10.0), name
-            future = client.call_async(SetBool.Request(data=True))
-            assert wait_for(future.done, 10) and future.result().success, name
+        enable_both(watch)
 
         def pushing() -> bool:
             for name, force in zip(CONTROLLERS, (10.0, 2.0)):
@@ -158,26 +170,34 @@ def assert_stopped_safely(up: Up, watch: MotorWatch, reports: RigReports, code: 
     assert watch.latest is not None and max(abs(f) for f in watch.latest.effort) < 1e-6
 
 
+def trial_then_ctrl_c(context, up: Up, protocol: str, out: Path) -> dict:
+    """Run a trial to its report beside `up`, drive both motors, Ctrl-C `up`; check it all.
+
+    Returns the trial's summary.json.
+    """
+    watch, reports = MotorWatch(context), RigReports(context)
+    try:
+        done = trial(protocol, '--assume-fitted', '--out', str(out))
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert (out / 'report.md').is_file()
+        drive_both(context, watch)
+        assert_stopped_safely(up, watch, reports, up.ctrl_c())
+        return yaml.safe_load((out / 'summary.json').read_text())
+    finally:
+        watch.close()
+        reports.close()
+
+
 def test_up_fake_then_trial_run_then_ctrl_c_leaves_both_motors_at_zero(ros, tmp_path):
     up = Up(tmp_path, '--fake')
-    watch = None
     try:
         up.wait_running()
         assert [node for node, state in up.states() if state == 'running'] == [
             'fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
             'stiffness_estimator', *CONTROLLERS], up.out
-        watch, reports = MotorWatch(ros), RigReports(ros)
-        done = trial('4.1', '--assume-fitted', '--out', str(tmp_path / 'trial'))
-        assert done.returncode == 0, done.stderr[-2000:]
-        assert (tmp_path / 'trial' / 'report.md').is_file()
-        summary = yaml.safe_load((tmp_path / 'trial' / 'summary.json').read_text())
+        summary = trial_then_ctrl_c(ros, up, '4.1', tmp_path / 'trial')
         assert len(summary['steps']) == 11 and summary['mode'] == 'fake', summary['steps']
-        drive_both(ros, watch)
-        assert_stopped_safely(up, watch, reports, up.ctrl_c())
     finally:
-        if watch is not None:
-            watch.close()
-            reports.close()
         up.close()
 
 
@@ -264,28 +284,29 @@ def test_up_rig_with_a_ports_file_runs_a_trial_over_the_hardware_path(ros, tmp_p
     protocol = tmp_path / 'short.yaml'
     protocol.write_text(yaml.safe_dump(SHORT))
     up = Up(tmp_path, '--rig', str(ports))
-    watch = None
     try:
         up.wait_running()
         assert 'fake_rig' not in ' '.join(up.out[1:])
         # The operator's bring-up: the sensors calibrated on the running suite, the answers
         # scripted (Enter for the tare, the default weights, Enter for the gyro). The fake rig
         # hangs the weights itself.
-        calibrated = subprocess.run(
-            [sys.executable, '-m', 'softgrip_ros.cli', 'calibrate-sensors', '--rig', str(ports)],
-            input='\n' * 5, capture_output=True, text=True, timeout=180)
-        assert calibrated.returncode == 0, calibrated.stdout + calibrated.stderr
+        # Both controllers enabled first: the walk-through must disable them before its tare.
+        watch = MotorWatch(ros)
+        try:
+            enable_both(watch)
+            calibrated = subprocess.run(
+                [sys.executable, '-m', 'softgrip_ros.cli', 'calibrate-sensors', '--rig',
+                 str(ports)], input='\n' * 20, capture_output=True, text=True, timeout=180)
+            assert calibrated.returncode == 0, calibrated.stdout + calibrated.stderr
+            # Each controller's own answer to the walk-through's disable.
+            for name in CONTROLLERS:
+                assert f'{name} disabled: disabled: command zero' in calibrated.stdout
+            assert wait_for(lambda: not any(watch.running(n) for n in CONTROLLERS), 10)
+        finally:
+            watch.close()
         for name in ('imu', 'grasp', 'push'):
             assert f'saved to {tmp_path / "cal" / name}.yaml' in calibrated.stdout
             assert (tmp_path / 'cal' / f'{name}.yaml').is_file()
-        watch, reports = MotorWatch(ros), RigReports(ros)
-        done = trial(str(protocol), '--assume-fitted', '--out', str(tmp_path / 'trial'))
-        assert done.returncode == 0, done.stderr[-2000:]
-        assert (tmp_path / 'trial' / 'report.md').is_file()
-        drive_both(ros, watch)
-        assert_stopped_safely(up, watch, reports, up.ctrl_c())
+        trial_then_ctrl_c(ros, up, str(protocol), tmp_path / 'trial')
     finally:
-        if watch is not None:
-            watch.close()
-            reports.close()
         up.close()

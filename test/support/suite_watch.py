@@ -40,10 +40,12 @@ class MotorWatch:
         self.latest: JointState | None = None
         self.node.create_subscription(JointState, '/fake_rig/truth/motors', self._on, 10)
         self.commands: dict[str, float] = {}
+        #: Each controller's latest ~/state entries (rules.STATE_NAMES; the error is NaN while
+        #: the loop is not running).
+        self.states: dict[str, list[float]] = {}
         for name in ('grasp_force_controller', 'push_force_controller'):
             self.node.create_subscription(
-                JointState, f'/{name}/state',
-                lambda m, n=name: self.commands.__setitem__(n, m.position[3]),
+                JointState, f'/{name}/state', lambda m, n=name: self._on_state(n, m),
                 qos_profile_sensor_data)
         self.disable = {name: self.node.create_client(SetBool, f'/{name}/enable')
                         for name in ('grasp_force_controller', 'push_force_controller')}
@@ -54,6 +56,15 @@ class MotorWatch:
 
     def _on(self, message: JointState) -> None:
         self.latest = message
+
+    def _on_state(self, name: str, message: JointState) -> None:
+        self.commands[name] = message.position[3]
+        self.states[name] = list(message.position)
+
+    def running(self, name: str) -> bool:
+        """Return whether the controller's latest state says its loop runs."""
+        state = self.states.get(name)
+        return state is not None and state[2] == state[2]   # the error is NaN unless running
 
     def make_safe(self) -> None:
         for client in self.disable.values():
