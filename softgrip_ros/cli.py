@@ -566,10 +566,9 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     """Check this computer and the rig; one line per finding; exit 1 if a trial would stop."""
     from softgrip_ros.bringup import doctor
     from softgrip_ros.bringup.rig_ports import load_rig_ports
-
-    ports = load_rig_ports(args.rig) if args.rig else _fake_rig_ports() if args.fake else None
     from softgrip_ros.ros_bringup import suite_nodes_running
 
+    ports = load_rig_ports(args.rig) if args.rig else _fake_rig_ports() if args.fake else None
     findings = doctor.check_clock() + doctor.check_realtime()
     running = suite_nodes_running()
     findings += doctor.check_domain(running, os.environ.get('ROS_DOMAIN_ID', '0'))
