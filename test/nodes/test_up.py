@@ -153,20 +153,26 @@ def drive_both(context, watch: MotorWatch) -> None:
         node.destroy_node()
 
 
-def assert_stopped_safely(up: Up, watch: MotorWatch, reports: RigReports, code: int) -> None:
-    """Ctrl-C stopped the controllers first, each at a zero command, and every node cleanly."""
+def assert_stopped_safely(up: Up, watch: MotorWatch, reports: RigReports,
+                          before: dict[str, str], code: int) -> None:
+    """Ctrl-C stopped the controllers first, each at a zero command, and every node cleanly.
+
+    ``before`` is the fake rig's last report from before the Ctrl-C, with both motors pushing.
+    """
     assert code == 0, (up.out, up.err)
     order = up.stopped_order()
     assert order[:2] == list(CONTROLLERS), up.out
     assert 'fake_rig' not in order or order[-1] == 'fake_rig', up.out
     assert all(line.endswith('exit 0') for line in up.out if line.split()[3:4] == ['stopped'])
     # Each controller zeroed its motor itself: the fake rig's boards, whose report comes after
-    # the controllers had gone, never had to cut a drive on their own timeout. And what the
-    # motors applied had decayed to nothing while the rig still ran.
+    # the controllers had gone, had to cut no drive on their own timeout since the report
+    # before the Ctrl-C (the counts are the rig's whole life: a trial on a loaded machine may
+    # have lost a motor link before). And what the motors applied decayed to nothing.
     gone = up.seen_at('push_force_controller', 'stopped')
     assert wait_for(lambda: reports.after(gone) is not None, 10), reports.reports[-3:]
     report = reports.after(gone)
-    assert (report['motor_grasp_timeouts'], report['motor_push_timeouts']) == ('0', '0'), report
+    counts = ('motor_grasp_timeouts', 'motor_push_timeouts')
+    assert [report[k] for k in counts] == [before[k] for k in counts], (before, report)
     assert watch.latest is not None and max(abs(f) for f in watch.latest.effort) < 1e-6
 
 
@@ -181,7 +187,9 @@ def trial_then_ctrl_c(context, up: Up, protocol: str, out: Path) -> dict:
         assert done.returncode == 0, done.stderr[-2000:]
         assert (out / 'report.md').is_file()
         drive_both(context, watch)
-        assert_stopped_safely(up, watch, reports, up.ctrl_c())
+        pushing = time.monotonic()
+        assert wait_for(lambda: reports.after(pushing) is not None, 10), reports.reports[-3:]
+        assert_stopped_safely(up, watch, reports, reports.after(pushing), up.ctrl_c())
         return yaml.safe_load((out / 'summary.json').read_text())
     finally:
         watch.close()
