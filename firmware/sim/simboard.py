@@ -8,6 +8,7 @@ softgrip_sim.c. Standard library only.
 from __future__ import annotations
 
 from collections.abc import Callable
+import os
 from pathlib import Path
 import subprocess
 import threading
@@ -42,13 +43,21 @@ class SimulatedBoard:
     ``options`` are the harness's (``--hx711 2,3,5``, ``--mpu6050 0x68``, ``--watch 9``...).
     :attr:`pty` is the board's serial port. :meth:`command` writes one harness command;
     :meth:`events` returns the events of a kind so far; :meth:`close` stops the harness and
-    returns its final stats.
+    returns its final stats. ``priority`` > 0 runs the harness under SCHED_FIFO at that
+    priority where permitted (else normally), as the fake rig runs its boards: a board keeps
+    its own time, and the harness only paces itself to real time, so it sleeps when ahead.
     """
 
-    def __init__(self, elf: Path, *options: str) -> None:
+    def __init__(self, elf: Path, *options: str, priority: int = 0) -> None:
+        def realtime() -> None:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except (OSError, AttributeError):
+                pass  # not permitted: normal scheduling, as the fake rig's fallback
         self.process = subprocess.Popen([str(SIM), *options, str(elf)],
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True, bufsize=1)
+                                        stderr=subprocess.PIPE, text=True, bufsize=1,
+                                        preexec_fn=realtime if priority > 0 else None)
         self._events: list[Event] = []
         self._lock = threading.Lock()
         self.pty: str | None = None

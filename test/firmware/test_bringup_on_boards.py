@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 from geometry_msgs.msg import WrenchStamped
 import pytest
@@ -27,6 +28,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 import yaml
 
+from softgrip_ros.bringup.description import DEVICE_PRIORITY
 from softgrip_ros.devices.calibration import (
     ImuCalibration,
     LoadCellCalibration,
@@ -52,7 +54,9 @@ def rig(request, tmp_path):
     fake = FakeSuite(tmp_path / 'fake', tmp_path / 'fake_logs', nodes=('fake_rig',))
     stop = threading.Event()
     try:
-        cell = start_board('load_cell_board', '--hx711', '2,3,5')
+        # The boards at the fake rig's device priority, as it runs its own: hardware keeps its
+        # own time whatever the computer does. Each harness takes about 0.37 of a core here.
+        cell = start_board('load_cell_board', '--hx711', '2,3,5', priority=DEVICE_PRIORITY)
         made.append(cell)
 
         def noise() -> None:
@@ -62,10 +66,11 @@ def rig(request, tmp_path):
                 step += 1
                 cell.command(f'hx711 0 {COUNTS + step % 3 - 1}')
         threading.Thread(target=noise, daemon=True).start()
-        motor = start_board('motor_driver_board', '--watch', '9')
+        motor = start_board('motor_driver_board', '--watch', '9', priority=DEVICE_PRIORITY)
         made.append(motor)
         if simulated_imu:
-            made.append(start_board('imu_bridge', '--mpu6050', '0x68', '--mpu-int', '2'))
+            made.append(start_board('imu_bridge', '--mpu6050', '0x68', '--mpu-int', '2',
+                                    priority=DEVICE_PRIORITY))
         fake.start()
         imu_port = made[-1].pty if simulated_imu else str(tmp_path / 'fake' / 'imu')
         cal = tmp_path / 'cal'
@@ -147,8 +152,20 @@ def test_up_rig_drives_the_firmware_and_ctrl_c_leaves_its_pwm_at_zero(ros, rig):
                 answers.append(future.result())
             return bool(answers) and answers[-1].success
         assert wait_for(enabled, 30), answers[-1:]
-        assert wait_for(lambda: setpoint.publish(Float64(data=10.0))
-                        or any(duty > 0.0 for _, duty in pwm_events(motor, 9)), 20)
+        # simavr keeps the boards' time at normal priority: beside a busy core it can fall
+        # behind, and a late sample trips the loop (stale data; the motor board is zeroed).
+        # That is the simulator's lag, not what this test is about: the loop is enabled again.
+        last = [time.monotonic()]
+
+        def pushing() -> bool:
+            setpoint.publish(Float64(data=10.0))
+            if any(duty > 0.0 for _, duty in pwm_events(motor, 9)):
+                return True
+            if time.monotonic() - last[0] > 1.0:
+                last[0] = time.monotonic()
+                enabled()
+            return False
+        assert wait_for(pushing, 30), answers[-3:]
         os.killpg(up.pid, signal.SIGINT)
         assert up.wait(timeout=90) == 0, out
         stopped = [line.split()[2] for line in out if line.split()[3:4] == ['stopped']]

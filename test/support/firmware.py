@@ -72,9 +72,9 @@ def elf(name: str, board: str = 'uno') -> Path:
     return firmware_build() / f'{name}-{board}' / f'{name}.elf'
 
 
-def start_board(name: str, *options: str):
+def start_board(name: str, *options: str, priority: int = 0):
     """Start build ``name`` on the harness (firmware/sim/simboard.SimulatedBoard)."""
-    return SimulatedBoard(elf(name), *options)
+    return SimulatedBoard(elf(name), *options, priority=priority)
 
 
 sys.path.insert(0, str(FIRMWARE / 'sim'))
