@@ -25,6 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 from softgrip_ros import conversions
+from softgrip_ros.bringup.description import DEVICE_PRIORITY
 from softgrip_ros.devices import protocol
 from softgrip_ros.devices.transport import SerialPort
 from softgrip_ros.nodes.imu_driver import ImuDriverNode
@@ -45,8 +46,8 @@ BRIDGE_LATENCY_S = 0.002
 def boards():
     made: list[SimulatedBoard] = []
 
-    def start(name: str, *options: str) -> SimulatedBoard:
-        made.append(start_board(name, *options))
+    def start(name: str, *options: str, priority: int = 0) -> SimulatedBoard:
+        made.append(start_board(name, *options, priority=priority))
         return made[-1]
     yield start
     for board in made:
@@ -167,7 +168,10 @@ def test_two_cells_in_lockstep_come_in_one_frame_each_to_its_channel(ros, boards
 # IMU bridge ------------------------------------------------------------------------------------
 
 def test_the_imu_driver_gets_the_1_khz_fifo_stamped_when_the_chip_sampled(ros, boards):
-    board = boards('imu_bridge', '--mpu6050', '0x68', '--mpu-int', '2', '--log-mpu')
+    # At the fake rig's device priority: the 1 kHz stream's timing is the board's, and the
+    # harness at normal priority fell behind it on a slow host (a clean-clone run).
+    board = boards('imu_bridge', '--mpu6050', '0x68', '--mpu-int', '2', '--log-mpu',
+                   priority=DEVICE_PRIORITY)
     # The sample's index in gyro x: each message can be matched to the harness's record of
     # when the chip took it.
     board.command('mpu 100 -200 16384 0 0 5 -5')
