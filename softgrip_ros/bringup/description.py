@@ -209,9 +209,8 @@ def rig_suite(ports: RigPorts, *, nodes: Iterable[str] = RIG_NODES, namespace: s
     ns = _check_namespace(namespace)
     common = _common(ns, ports.rig_file)
     boards = ports.boards
-    imu = dict(boards[IMU])
-    imu_params = {k: v for k, v in imu.items()}
-    if imu['transport'] == 'serial':
+    imu_params = dict(boards[IMU])
+    if imu_params['transport'] == 'serial':
         imu_params.setdefault('protocol', 'binary')
     every = {
         'imu_driver': NodeSpec('imu_driver', 'imu_driver', 'imu.yaml', imu_params),
