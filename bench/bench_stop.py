@@ -28,7 +28,10 @@ GIVE_UP_S = 20.0
 
 
 def _enable_both(executor, node, deadline: float) -> None:
-    """Enable both loops at 10 N and 2 N (as the fault matrix drives them), until they run."""
+    """Enable both loops at 10 N and 2 N (as the fault matrix drives them), until they run.
+
+    Given once: after a second the push's setpoint_timeout takes it to 0 N, its loop running.
+    """
     from rcl_interfaces.msg import Parameter as ParameterMsg
     from rcl_interfaces.msg import ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters

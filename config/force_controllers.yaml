@@ -18,6 +18,9 @@
     loop_priority: 40         # SCHED_FIFO for the loop thread where permitted, else normal
                               # with a warning (docs/FORCE_CONTROL.md); 0: never ask
     setpoint: 0.0             # N
+    setpoint_timeout: 0.0     # s: 0 holds the grasp however long its setpoint's source is
+                              # silent, so a network partition never drops the cube
+                              # (docs/DEPLOYMENT.md)
     kp: 0.5
     kd: 0.0
     ki: 0.0
@@ -44,6 +47,8 @@
     rate: 500.0
     loop_priority: 40
     setpoint: 0.0
+    setpoint_timeout: 1.0     # s: the push's load comes off (to 0 N, at setpoint_rate) when
+                              # its setpoint is not given again for 1 s (docs/DEPLOYMENT.md)
     kp: 0.5
     kd: 0.0
     ki: 0.0

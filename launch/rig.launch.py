@@ -1,7 +1,7 @@
 """The suite on the rig's hardware: ros2 launch softgrip_ros rig.launch.py ports:=<file>.
 
 Thin on purpose: the nodes come from softgrip_ros.bringup.launch (tested core code), which
-reads the suite description and the ports file. Options: ports:=, namespace:=.
+reads the suite description and the ports file. Options: ports:=, namespace:=, side:=.
 """
 
 from launch import LaunchDescription
@@ -15,7 +15,8 @@ from softgrip_ros.bringup.launch import RIG_ARGUMENTS, rig_launch_nodes
 def _nodes(context):
     ports = LaunchConfiguration('ports').perform(context)
     namespace = LaunchConfiguration('namespace').perform(context)
-    return [Node(**node) for node in rig_launch_nodes(ports, namespace)]
+    side = LaunchConfiguration('side').perform(context)
+    return [Node(**node) for node in rig_launch_nodes(ports, namespace, side)]
 
 
 def generate_launch_description():

@@ -427,26 +427,33 @@ def _quick_demo(args: argparse.Namespace) -> int:
 
 def _suite_for(args: argparse.Namespace, log_dir: Path) -> Any:
     """Return the Suite that `softgrip up` supervises, from --fake or --rig."""
-    from softgrip_ros.bringup.description import ESTIMATOR, FAKE_NODES, fake_suite, rig_suite
+    from softgrip_ros.bringup.description import (
+        ESTIMATOR,
+        FAKE_NODES,
+        fake_suite,
+        on_side,
+        rig_suite,
+    )
     from softgrip_ros.bringup.processes import Suite
     from softgrip_ros.bringup.rig_ports import load_rig_ports
     from softgrip_ros.devices.ports import default_run_dir
 
+    if args.rig is not None and args.config is not None:
+        raise ConfigError('--config goes with --fake; with --rig, the ports file names the '
+                          "estimator's rig_file")
     if args.rig is not None:
-        if args.config is not None:
-            raise ConfigError('--config goes with --fake; with --rig, the ports file names the '
-                              "estimator's rig_file")
         ports = load_rig_ports(args.rig)
         if ports.rig_file:
             load_rig(ports.rig_file)  # a bad file is one line here, not an estimator given up
-        return Suite(rig_suite(ports), log_dir, new_session=True)
+        return Suite(on_side(rig_suite(ports), args.side), log_dir, new_session=True)
     rig_file = _rig_path(args) if args.config is not None else ''
     if rig_file:
         load_rig(rig_file)  # a bad file is one line here, not a fake rig that will not start
     # The fake rig's default run directory: `fake_rig:<name>` ports and `ros2 run` of a node
     # with its installed params file find these ptys too.
     run_dir = default_run_dir()
-    specs = fake_suite(run_dir, rig_file=rig_file, nodes=(*FAKE_NODES, ESTIMATOR))
+    specs = on_side(fake_suite(run_dir, rig_file=rig_file, nodes=(*FAKE_NODES, ESTIMATOR)),
+                    args.side)
     return Suite(specs, log_dir, new_session=True, ports_dir=run_dir)
 
 
@@ -455,8 +462,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from softgrip_ros.bringup.description import discovery_refusal
     from softgrip_ros.bringup.supervisor import Supervisor
 
+    if reason := discovery_refusal(args.side, os.environ):
+        raise ConfigError(reason)
     if args.log_dir is not None and not args.log_dir.strip():
         raise ConfigError('--log-dir needs a folder, got an empty one')
     stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())
@@ -496,6 +506,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     supervisor = Supervisor(suite, say=say, shout=shout)
     where = f'the rig in {args.rig}' if args.rig else 'the fake rig'
+    if args.side != 'all':
+        where += f', {args.side} side'
     say(f'starting {len(suite.specs)} nodes on {where}; logs in {log_dir}')
     try:
         if supervisor.start(stop.is_set):
@@ -736,6 +748,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      'and the estimator models (default: the installed rig.yaml)')
     up.add_argument('--log-dir', help="each node's log (default: "
                                       '~/.local/state/softgrip_ros/up/<UTC time>/)')
+    up.add_argument('--side', choices=('all', 'rig', 'workstation'), default='all',
+                    help="split over two computers (docs/DEPLOYMENT.md): rig starts the boards' "
+                         'drivers and the force path, workstation the estimator (default: all)')
     up.set_defaults(func=cmd_up)
 
     sensors = commands.add_parser('calibrate-sensors',

@@ -87,6 +87,12 @@ ENABLE_TIMEOUT = 30.0
 SETTLE = 0.5         # s an enabled controller must stay unfaulted
 SUITE_READY_TIMEOUT = 90.0
 START_SETTLE = 2.0   # s after a fake suite is ready, before the first enable
+#: s without a grasp force after which the rig counts as silent (out of reach): the push
+#: controller's setpoint_timeout in config/force_controllers.yaml, past which its load is off
+#: anyway and the attempt spoiled.
+RIG_SILENT = 1.0
+#: s between two sends of the same nonzero setpoint: four to a setpoint_timeout of 1 s.
+SETPOINT_REFRESH = 0.25
 
 def call_with_resend(client: Any, request: Any, timeout: float, *,
                      resend_every: float | None = None, resends: int = 2) -> Any:
@@ -152,6 +158,10 @@ class RosRig:
         n = self.node
         self._setpoints = {k: n.create_publisher(Float64, f'/{c}/setpoint', 10)
                            for k, c in CONTROLLERS.items()}
+        # What each controller was told last, given again while nonzero: a controller with a
+        # setpoint_timeout takes a setpoint whose source went quiet back to 0 N.
+        self._given = {k: 0.0 for k in CONTROLLERS}
+        n.create_timer(SETPOINT_REFRESH, self._give_again)
         self._enable = {k: n.create_client(SetBool, f'/{c}/enable')
                         for k, c in CONTROLLERS.items()}
         self._capture = n.create_client(Trigger, '/stiffness_estimator/capture_reference')
@@ -163,6 +173,10 @@ class RosRig:
         self._metadata = n.create_publisher(String, METADATA_TOPIC, LATCHED)
         self._lock = threading.Lock()
         self._grasp: tuple[float, float] | None = None       # (force N, monotonic time)
+        # A gap between two grasp forces longer than RIG_SILENT, kept until the next attempt
+        # starts: a workstation that stopped (SIGSTOP, a suspended laptop) sees the rig's
+        # samples again the moment it runs, but what happened meanwhile spoiled the attempt.
+        self._gap = ''
         self._faults: dict[str, str] = {k: '' for k in CONTROLLERS}
         self.calibrations: dict[str, str] = {}
         n.create_subscription(WrenchStamped, '/grasp_load_cell/force', self._on_grasp,
@@ -206,8 +220,11 @@ class RosRig:
         return self._orientation[0]
 
     def _on_grasp(self, message: WrenchStamped) -> None:
+        now = time.monotonic()
         with self._lock:
-            self._grasp = (message.wrench.force.x, time.monotonic())
+            if self._grasp is not None and now - self._grasp[1] > RIG_SILENT:
+                self._gap = f'no grasp force for {now - self._grasp[1]:.1f} s'
+            self._grasp = (message.wrench.force.x, now)
 
     def _on_calibration(self, topic: str, message: String) -> None:
         with self._lock:
@@ -329,6 +346,14 @@ class RosRig:
                         # load pass before a force loop depends on timely samples.
                         self._fresh_start = False
                         time.sleep(START_SETTLE)
+                    with self._lock:
+                        self._gap = ''   # a new attempt: only gaps from now on count
+                    if self.unsafe:
+                        # The last make-safe did not reach it (a partition): now it can.
+                        self.make_safe()
+                        if self.unsafe:
+                            raise TrialError('the rig is back but could not be made safe: '
+                                             + '; '.join(self.unsafe))
                     return
             if self.suite is not None and self.suite.dead():
                 dead = self.suite.dead()[0]
@@ -377,8 +402,31 @@ class RosRig:
                          f'{ENABLE_TIMEOUT:.0f} s: {answers[-1] if answers else "no service"}')
 
     def set_force(self, controller: str, newtons: float) -> None:
-        """Publish a setpoint."""
+        """Publish a setpoint; a nonzero one is given again every SETPOINT_REFRESH s."""
+        self._given[controller] = float(newtons)
         self._setpoints[controller].publish(Float64(data=float(newtons)))
+
+    def _give_again(self) -> None:
+        # Not to a rig that cannot be heard: setpoints queued during a partition would all
+        # arrive together when it ends, ahead of the make-safe zeros.
+        if self.silent():
+            return
+        for key, newtons in list(self._given.items()):
+            if newtons:
+                self._setpoints[key].publish(Float64(data=newtons))
+
+    def silent(self) -> str:
+        """Return why the rig seems out of reach ('' if it does not).
+
+        No grasp force for RIG_SILENT s now, or a gap as long between two since this attempt
+        began.
+        """
+        with self._lock:
+            grasp, gap = self._grasp, self._gap
+        if gap or grasp is None:
+            return gap   # none yet: configure() waits for the first
+        age = time.monotonic() - grasp[1]
+        return f'no grasp force for {age:.1f} s' if age > RIG_SILENT else ''
 
     def make_safe(self) -> None:
         """Zero both setpoints, disable both controllers; never raises.
@@ -507,7 +555,7 @@ def run_trial(protocol_name: str, *, fake: bool, out: Path | None, rig_file: str
         # walking it held this process (and the recorder's thread) for 70-170 ms at a time.
         freeze_startup_objects()
         runner = TrialRunner(trial.protocol, rig, trial.rig_texts, progress=progress,
-                             attempts=ATTEMPTS['fake' if fake else 'rig'])
+                             attempts=ATTEMPTS[trial.metadata['mode']])
         runner.run()
     except KeyboardInterrupt:
         interrupted = True

@@ -67,8 +67,8 @@ settings.load_profile('ci' if os.environ.get('CI') else 'default')
 
 
 #: Directories under test/ whose every test is a system test: the node tests build nodes and
-#: contexts, or start the suite's processes.
-SYSTEM_DIRECTORIES = ('nodes', 'firmware')
+#: contexts, or start the suite's processes; the firmware and two-computer tests start them.
+SYSTEM_DIRECTORIES = ('nodes', 'firmware', 'deployment')
 #: Modules elsewhere whose every test is a system test: a colcon build with `ros2 run`'s
 #: steps, and the venv bootstrap run through sh and make.
 SYSTEM_MODULES = ('test_ros2_run.py', 'test_bootstrap.py')

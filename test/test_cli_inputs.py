@@ -276,6 +276,16 @@ def test_up_with_a_config_beside_a_ports_file_or_an_unwritable_log_dir_is_one_li
     assert_one_line(code, err, 'broken_rig.yaml')
 
 
+def test_up_on_one_side_of_a_split_refuses_settings_that_keep_to_this_machine(
+        capsys, tmp_path, monkeypatch):
+    # The tests' own setting, LOCALHOST, is what a split cannot work with.
+    code, _, err = run(capsys, 'up', '--fake', '--side', 'rig', '--log-dir', tmp_path / 'logs')
+    assert_one_line(code, err, 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keeps to this machine')
+    assert not (tmp_path / 'logs').exists()   # refused before anything was made
+    code, _, err = run(capsys, 'up', '--fake', '--side', 'lab')
+    assert_one_line(code, err, "invalid choice: 'lab'")
+
+
 def cli_ports_text(**extra) -> str:
     return yaml.safe_dump({
         'imu': {'transport': 'i2c'},

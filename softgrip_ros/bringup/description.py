@@ -6,6 +6,11 @@ and the launch files in launch/ (:mod:`softgrip_ros.bringup.launch`). A node is 
 :class:`NodeSpec`; :func:`fake_suite` and :func:`rig_suite` give the nodes in the order they
 start, and :data:`STOP_ORDER` is the order they stop in: the controllers first, each zeroing
 its motor while its load cell still reads, the fake rig last.
+
+Split over two computers (docs/DEPLOYMENT.md), each node has a side: :attr:`NodeSpec.side`
+and :func:`on_side` keep the boards' drivers and the whole force path (load cell, controller,
+motor) on the rig's computer; :func:`discovery_refusal` says when this machine's ROS settings
+cannot reach the other one.
 """
 
 from __future__ import annotations
@@ -42,6 +47,9 @@ DEVICE_PRIORITY = 30
 #: Topics the nodes name absolutely; a namespace goes in front of each.
 GRASP_FORCE, PUSH_FORCE = '/grasp_load_cell/force', '/push_load_cell/force'
 ESTOP = '/softgrip/estop'
+#: Where a node may run: ``all`` is one computer; a split has the ``rig`` computer (the one
+#: wired to the boards) and the ``workstation``.
+SIDES = ('all', 'rig', 'workstation')
 
 
 @dataclass(frozen=True)
@@ -66,6 +74,17 @@ class NodeSpec:
     def drives_a_motor(self) -> bool:
         """Whether this node commands a motor (it is never restarted on its own)."""
         return self.role == 'controller'
+
+    @property
+    def side(self) -> str:
+        """Return where a split suite runs this node: ``rig`` or ``workstation``.
+
+        Every node that opens a board, and the whole force path with it, is on the rig's
+        computer: a load cell's samples reach its controller within the stale timeout there,
+        whatever the network does. The estimator only reads and may run anywhere; a split
+        puts it on the workstation, beside the recorder and the dashboard.
+        """
+        return 'workstation' if self.role == 'estimator' else 'rig'
 
     @property
     def full_name(self) -> str:
@@ -226,6 +245,36 @@ def rig_suite(ports: RigPorts, *, nodes: Iterable[str] = RIG_NODES, namespace: s
 
 def _motor(board: Mapping[str, Any]) -> dict[str, ParamValue]:
     return {'motor_port': board['port'], 'motor_id': board.get('motor_id', 0)}
+
+
+def on_side(specs: Iterable[NodeSpec], side: str) -> list[NodeSpec]:
+    """Return the nodes of ``specs`` that run on ``side`` (one of :data:`SIDES`)."""
+    if side not in SIDES:
+        raise ConfigError(f'side {side!r}: expected one of {", ".join(SIDES)}')
+    return [s for s in specs if side == 'all' or s.side == side]
+
+
+def discovery_refusal(side: str, environ: Mapping[str, str]) -> str:
+    """Return why this machine's ROS settings cannot reach the other side, or ''.
+
+    One side of a split must find the other over the network: ROS 2 Jazzy's discovery range
+    must not be ``LOCALHOST`` (unless ``ROS_STATIC_PEERS`` names the other machine) nor
+    ``OFF``, and the deprecated ``ROS_LOCALHOST_ONLY=1`` keeps to this machine too.
+    """
+    if side == 'all':
+        return ''
+    needs = (f'--side {side} needs the other computer: set ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET'
+             ' (or ROS_STATIC_PEERS=<its address>) and the same ROS_DOMAIN_ID on both')
+    scope = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
+    if scope == 'OFF':
+        return f'ROS_AUTOMATIC_DISCOVERY_RANGE=OFF finds no other node: {needs}'
+    if environ.get('ROS_STATIC_PEERS', '').strip():
+        return ''
+    if scope == 'LOCALHOST':
+        return f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keeps to this machine: {needs}'
+    if environ.get('ROS_LOCALHOST_ONLY', '').strip() == '1' and not scope:
+        return f'ROS_LOCALHOST_ONLY=1 keeps to this machine: {needs}'
+    return ''
 
 
 def stop_order(specs: Iterable[NodeSpec]) -> list[NodeSpec]:

@@ -9,13 +9,16 @@ names, params files, parameters and remappings that ``softgrip up`` gives them.
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 from softgrip_ros.bringup.description import (
     ESTIMATOR,
     FAKE_NODES,
     NodeSpec,
+    discovery_refusal,
     fake_suite,
+    on_side,
     rig_suite,
 )
 from softgrip_ros.bringup.rig_ports import load_rig_ports
@@ -27,9 +30,12 @@ from softgrip_ros.resources import PACKAGE, config_file
 RIG_ARGUMENTS = {
     'ports': (None, 'the ports file naming each board (config/rig_ports.example.yaml)'),
     'namespace': ('', 'a namespace for every node and the topics they name (empty: none)'),
+    'side': ('all', "all, or which computer of a split this is: rig (the boards' drivers and "
+                    'the force path) or workstation (the estimator); docs/DEPLOYMENT.md'),
 }
 FAKE_ARGUMENTS = {
     'namespace': RIG_ARGUMENTS['namespace'],
+    'side': RIG_ARGUMENTS['side'],
 }
 
 
@@ -51,20 +57,27 @@ def node_arguments(spec: NodeSpec) -> dict[str, Any]:
     }
 
 
-def rig_launch_nodes(ports_file: str, namespace: str = '') -> list[dict[str, Any]]:
-    """Return the nodes of rig.launch.py for a ports file, in start order."""
+def _side(side: str) -> str:
+    if reason := discovery_refusal(side, os.environ):
+        raise ConfigError(reason)
+    return side
+
+
+def rig_launch_nodes(ports_file: str, namespace: str = '',
+                     side: str = 'all') -> list[dict[str, Any]]:
+    """Return the nodes of rig.launch.py for a ports file, in start order, on ``side``."""
     if not ports_file.strip():
         raise ConfigError('rig.launch.py needs ports:=<your ports file> '
                           '(config/rig_ports.example.yaml is an example)')
-    return [node_arguments(s) for s in rig_suite(load_rig_ports(ports_file),
-                                                 namespace=namespace)]
+    specs = rig_suite(load_rig_ports(ports_file), namespace=namespace)
+    return [node_arguments(s) for s in on_side(specs, _side(side))]
 
 
-def fake_launch_nodes(namespace: str = '') -> list[dict[str, Any]]:
-    """Return the nodes of fake_rig.launch.py: the fake rig and the whole suite on it.
+def fake_launch_nodes(namespace: str = '', side: str = 'all') -> list[dict[str, Any]]:
+    """Return the nodes of fake_rig.launch.py: the fake rig and the suite on it, on ``side``.
 
     The fake rig makes its ports in its default run directory, where the drivers look for
     them; a driver that starts first opens its port once it appears.
     """
-    return [node_arguments(s) for s in fake_suite(default_run_dir(), namespace=namespace,
-                                                  nodes=(*FAKE_NODES, ESTIMATOR))]
+    specs = fake_suite(default_run_dir(), namespace=namespace, nodes=(*FAKE_NODES, ESTIMATOR))
+    return [node_arguments(s) for s in on_side(specs, _side(side))]

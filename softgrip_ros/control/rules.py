@@ -8,6 +8,8 @@ module each question it meets:
 * when the loop may run on the motor: :class:`Arming`, the enable rule and the lost-link trip;
 * where a setpoint may lie and which parameter sets fit together: :func:`clamp_setpoint`,
   :func:`setpoint_out_of_reach`, :func:`parameter_set_refusal`;
+* how long a setpoint holds without its source: :class:`SetpointWatch`, the partition policy
+  (``setpoint_timeout``, docs/DEPLOYMENT.md);
 * at which priority its threads run: :func:`events_priority`;
 * what it reports: :func:`state_values` for ``~/state``, :func:`controller_health` and
   :func:`controller_values` for /diagnostics, :class:`Recent` for the period errors and
@@ -198,6 +200,48 @@ def setpoint_out_of_reach(values: Mapping[str, Any]) -> str:
             '(min_output, max_output): the motor cannot make that force')
 
 
+class SetpointWatch:
+    """The setpoint in force, and the partition policy: one its source stopped refreshing ends.
+
+    ``timeout`` (s; 0: never) is ``setpoint_timeout``. A nonzero setpoint that has not been
+    given again (on ``~/setpoint`` or as the parameter) for longer than that becomes 0 N: the
+    loop, still running, ramps its force down at ``setpoint_rate`` and holds zero until a new
+    setpoint comes. Thread-safe: the events thread refreshes, the loop thread reads.
+    """
+
+    def __init__(self, setpoint: float, timeout: float, now: float) -> None:
+        self.timeout = timeout
+        self._given = (float(setpoint), now)  # one tuple: read and replaced whole
+        self.timeouts = 0                      # setpoints ended by their source's silence
+        self._ended: tuple[float, float] | None = None
+
+    def refresh(self, setpoint: float, now: float) -> None:
+        """Take a setpoint (N) given at ``now`` (s, monotonic), new or the same again."""
+        self._given = (float(setpoint), now)
+
+    @property
+    def given(self) -> float:
+        """Return the setpoint last given (N), whether or not it has timed out since."""
+        return self._given[0]
+
+    def current(self, now: float) -> float:
+        """Return the setpoint in force at ``now`` (N): 0.0 once a nonzero one has timed out."""
+        setpoint, at = given = self._given
+        if self.timeout <= 0.0 or setpoint == 0.0 or now - at <= self.timeout:
+            return setpoint
+        if self._ended is not given:
+            self._ended = given
+            self.timeouts += 1
+        return 0.0
+
+    def silent_for(self, now: float) -> float | None:
+        """Return how long (s) the source of a timed-out setpoint has been silent, else None."""
+        setpoint, at = self._given
+        if self.timeout <= 0.0 or setpoint == 0.0 or now - at <= self.timeout:
+            return None
+        return now - at
+
+
 def settings_from(values: Mapping[str, Any]) -> tuple[PdSettings, SafetySettings]:
     """Return the loop's settings from the controller's parameter values (ConfigError if bad)."""
     return (PdSettings(**{p.name: float(values[p.name]) for p in PD_PARAMETERS}),
@@ -240,14 +284,23 @@ def state_values(out: LoopOutput, setpoint: float,
     return [float(v) if math.isfinite(v) else math.nan for v in values]
 
 
-def controller_health(loop: ForceLoop, link: DeviceLink) -> tuple[Level, str]:
-    """Return the controller's diagnostics level and message: a fault or a lost link is ERROR."""
+def controller_health(loop: ForceLoop, link: DeviceLink,
+                      timed_out_after: float | None = None) -> tuple[Level, str]:
+    """Return the controller's diagnostics level and message: a fault or a lost link is ERROR.
+
+    ``timed_out_after`` is the ``setpoint_timeout`` (s) a running loop's setpoint ran out
+    after, None while it has not: that is WARN (one text however long, so the diagnostics
+    gate does not send it anew at every check).
+    """
     if loop.state is LoopState.FAULT:
         return Level.ERROR, f'fault: {loop.fault}'
     if link.state is LinkState.DISCONNECTED:
         return Level.ERROR, f'motor link down: {link.stats.last_error}'
     if loop.state is LoopState.DISABLED:
         return Level.OK, 'disabled'
+    if timed_out_after is not None:
+        return Level.WARN, (f'running at 0 N: no setpoint for over {timed_out_after:g} s '
+                            '(setpoint_timeout)')
     return Level.OK, 'running'
 
 

@@ -59,6 +59,9 @@ NODE_PARAMETERS = (
           high=PRIORITY_RANGE[1], read_only=True),
     Param('setpoint', 0.0, 'force setpoint, N (also ~/setpoint), within [min_output, '
           'max_output]', low=-1e4, high=1e4),
+    Param('setpoint_timeout', 0.0, 'a nonzero setpoint not given again (topic or parameter) '
+          'for this long becomes 0 N, the loop still running: the partition policy, s (0: '
+          'held until changed)', low=0.0, high=3600.0),
 )
 PARAMETERS: tuple[Param, ...] = (*MOTOR_PARAMETERS, *NODE_PARAMETERS, *rules.LOOP_PARAMETERS)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -96,7 +99,9 @@ class ForceControllerNode(Node):
         self.motor.device.warn = self.get_logger().warning  # a board's too-old firmware
         self._sample: tuple[float, float] | None = None
         self._received_ns = 0
-        self._setpoint = p['setpoint']
+        self._setpoints = rules.SetpointWatch(p['setpoint'], p['setpoint_timeout'],
+                                              time.monotonic())
+        self._timeouts_reported = 0
         # Set by the events thread (a setpoint, the e-stop's second path): the loop steps at once.
         self._command_fresh = False
         self._stop = threading.Event()
@@ -164,8 +169,10 @@ class ForceControllerNode(Node):
         if rules.LOOP_NAMES & changed.keys():
             with self._lock:
                 self.loop.law.settings, self.loop.safety = rules.settings_from(self._p)
+        if 'setpoint_timeout' in changed:
+            self._setpoints.timeout = float(self._p['setpoint_timeout'])
         if 'setpoint' in changed:
-            self._setpoint = float(self._p['setpoint'])
+            self._setpoints.refresh(self._p['setpoint'], time.monotonic())
 
     def _take_inputs(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for an input, take every one waiting; True on a sample."""
@@ -191,7 +198,7 @@ class ForceControllerNode(Node):
         # one as clamped); a non-finite one trips the loop now, the parameter keeping the last.
         low, high = self._p['min_output'], self._p['max_output']
         setpoint, clamped = rules.clamp_setpoint(msg.data, low, high)
-        self._setpoint = setpoint
+        self._setpoints.refresh(setpoint, time.monotonic())
         self._command_fresh = True
         self._inputs.wake()
         if clamped:
@@ -280,14 +287,15 @@ class ForceControllerNode(Node):
         # two must not see the old command written after it.
         with self._lock:
             self.arming.before_step()
-            out = self.loop.step(self._setpoint, self._sample, time.time())
+            setpoint = self._setpoints.current(time.monotonic())
+            out = self.loop.step(setpoint, self._sample, time.time())
             self._write(out.command, armed=out.state is LoopState.RUNNING)
         if woken_by_sample:
             self.latencies.add((time.monotonic_ns() - self._received_ns) * 1e-9)
         # One message, refilled: building a JointState costs twice what filling one does.
         state = self._state_msg
         state.header.stamp.sec, state.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
-        state.position = rules.state_values(out, self._setpoint, self._sample)
+        state.position = rules.state_values(out, setpoint, self._sample)
         self._state_pub.publish(state)
         if out.fault != self._fault_reported:
             self._publish_fault()
@@ -306,7 +314,15 @@ class ForceControllerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         self.steal.sample()
-        level, text = rules.controller_health(self.loop, self.link)
+        silent_for = self._setpoints.silent_for(time.monotonic())
+        if self._setpoints.timeouts != self._timeouts_reported:
+            self._timeouts_reported = self._setpoints.timeouts
+            self.get_logger().warning(
+                f'no setpoint for {silent_for or self._p["setpoint_timeout"]:.1f} s '
+                f'(setpoint_timeout {self._p["setpoint_timeout"]:g} s): the setpoint is 0 N '
+                'until a new one comes')
+        level, text = rules.controller_health(
+            self.loop, self.link, None if silent_for is None else self._setpoints.timeout)
         name = f'softgrip force_controller {self.get_name()}'
         self._diagnostics_pub.publish_if_due(((name, bytes([level]), text),),
                                              lambda: self._diagnostics(name, level, text))
@@ -317,6 +333,7 @@ class ForceControllerNode(Node):
             self.loop, self.motor, self.period_errors, self.loop_priority,
             time.time() - sample[0] if sample else None, self.setpoints_clamped,
             self.internal_errors)
+        values['setpoint_timeouts'] = self._setpoints.timeouts
         values.update(self.steal.values())
         msg = DiagnosticArray(header=conversions.header(self.get_clock().now().nanoseconds, ''))
         msg.status.append(conversions.diagnostic_status(name, self.port, bytes([level]), text,

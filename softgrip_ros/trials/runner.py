@@ -10,6 +10,11 @@ zero and both controllers are disabled before anything else happens. A controlle
 while the grasp closes (seen on a loaded machine, where a load-cell sample arrives late) gets
 the configuration restarted from its beginning, at most ``attempts`` times in all; the events
 carry the attempt number, and the report uses each configuration's last complete attempt.
+
+A rig that goes silent (its forces stop reaching the runner: a network partition between the
+rig's computer and this one, docs/DEPLOYMENT.md) is a trip of its own kind: the attempt is
+lost, the events say when the rig went silent (``rig_silent``) and when it came back
+(``rig_back``), and the next attempt starts once the rig answers again.
 """
 
 from __future__ import annotations
@@ -46,6 +51,10 @@ class TrippedError(Exception):
     """A controller faulted during a configuration; the runner may try it again."""
 
 
+class RigSilentError(TrippedError):
+    """The rig's data stopped coming during a configuration; the runner may try it again."""
+
+
 class TrialInterrupted(KeyboardInterrupt):
     """Ctrl-C, SIGINT or SIGTERM ended the trial; ``unsafe`` lists what could not be made safe."""
 
@@ -74,6 +83,9 @@ class Rig(Interface):
 
     def fault(self) -> str:
         """Return a controller's current fault ('' when none)."""
+
+    def silent(self) -> str:
+        """Return why the rig seems out of reach ('' while its forces come)."""
 
     def capture_reference(self) -> None:
         """Have the estimator take the present pose as its reference."""
@@ -111,6 +123,7 @@ class TrialRunner:
         self._clock = clock
         self._sleep = sleep
         self.completed: list[str] = []
+        self._silent_since: float | None = None
 
     def run(self) -> None:
         """Run every configuration; the rig is safe on every way out (also KeyboardInterrupt)."""
@@ -143,6 +156,10 @@ class TrialRunner:
             except TrippedError as exc:
                 self.rig.make_safe()
                 reasons.append(str(exc))
+                if isinstance(exc, RigSilentError):
+                    self._silent_since = self._clock()
+                    self.rig.event({'kind': 'rig_silent', 'configuration': configuration.name,
+                                    'attempt': attempt, 'reason': str(exc)})
                 self.rig.event({'kind': 'attempt_failed', 'configuration': configuration.name,
                                 'attempt': attempt, 'reason': str(exc)})
                 self._sleep(1.0)  # let the cube come back to rest before the next grasp
@@ -157,6 +174,9 @@ class TrialRunner:
         fault = self.rig.fault()
         if fault:
             raise TrippedError(f'a controller faulted: {fault}')
+        silent = self.rig.silent()
+        if silent:
+            raise RigSilentError(f'the rig went silent: {silent}')
 
     def _step(self, index: int, total: int, step: Step, attempt: int) -> None:
         progress = Progress(index, total, step, attempt)
@@ -166,6 +186,11 @@ class TrialRunner:
             self._announce(step, attempt, diameter=c.diameter, youngs_modulus=c.youngs_modulus,
                            grasp_force=c.grasp_force)
             self.rig.configure(c, self.rig_texts[c.name])
+            if self._silent_since is not None:
+                # configure() returns once the rig's data flow again.
+                self.rig.event({'kind': 'rig_back', 'configuration': c.name, 'attempt': attempt,
+                                'after': round(self._clock() - self._silent_since, 3)})
+                self._silent_since = None
             self.rig.enable(GRASP)
             self.rig.enable(PUSH)
         elif step.kind == 'set_grasp':

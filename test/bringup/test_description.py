@@ -11,9 +11,13 @@ import yaml
 from softgrip_ros.bringup.description import (
     ESTIMATOR,
     FAKE_NODES,
+    GRASP_FORCE,
+    PUSH_FORCE,
     START_ORDER,
     NodeSpec,
+    discovery_refusal,
     fake_suite,
+    on_side,
     parameter_text,
     rig_suite,
     stop_order,
@@ -111,3 +115,36 @@ def test_the_udev_rules_name_every_board_of_the_ports_file():
     example = parse_rig_ports(yaml.safe_load(
         config_file('rig_ports.example.yaml').read_text()))
     assert {Path(p).name for p in example.serial_ports().values()} <= links
+
+
+def test_a_split_keeps_every_board_and_the_force_path_on_the_rig_and_the_estimator_off_it(
+        tmp_path):
+    every = fake_suite(tmp_path, nodes=(*FAKE_NODES, ESTIMATOR))
+    rig = [s.name for s in on_side(every, 'rig')]
+    assert rig == ['fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
+                   'grasp_force_controller', 'push_force_controller']
+    assert [s.name for s in on_side(every, 'workstation')] == [ESTIMATOR]
+    assert on_side(every, 'all') == every
+    # Each controller's force topic is published on its own side.
+    for controller in on_side(every, 'rig'):
+        if controller.drives_a_motor:
+            topic = controller.parameters['force_topic']
+            assert topic in (GRASP_FORCE, PUSH_FORCE)
+            assert topic.split('/')[1] in rig
+    with pytest.raises(ConfigError, match="side 'lab': expected one of all, rig, workstation"):
+        on_side(every, 'lab')
+
+
+@pytest.mark.parametrize('environ, refused', [
+    ({}, ''),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, ''),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'localhost'}, 'LOCALHOST keeps to this machine'),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': '192.168.1.20'}, ''),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'OFF', 'ROS_STATIC_PEERS': '192.168.1.20'},
+     'OFF finds no other node'),
+    ({'ROS_LOCALHOST_ONLY': '1'}, 'ROS_LOCALHOST_ONLY=1 keeps to this machine'),
+])
+def test_a_side_of_a_split_needs_discovery_beyond_this_machine(environ, refused):
+    reason = discovery_refusal('rig', environ)
+    assert (refused in reason) if refused else reason == ''
+    assert discovery_refusal('all', environ) == ''

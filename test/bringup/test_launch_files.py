@@ -21,6 +21,7 @@ from softgrip_ros.bringup.description import (
     RIG_NODES,
     START_ORDER,
     fake_suite,
+    on_side,
     rig_suite,
 )
 from softgrip_ros.bringup.launch import FAKE_ARGUMENTS, RIG_ARGUMENTS
@@ -130,14 +131,30 @@ def test_a_launch_file_that_misses_a_node_of_the_description_fails_the_check(
     # is what catches that, shown here on a copy that leaves one node out.
     copy = tmp_path / 'rig.launch.py'
     copy.write_text((LAUNCH / 'rig.launch.py').read_text().replace(
-        'for node in rig_launch_nodes(ports, namespace)]',
-        "for node in rig_launch_nodes(ports, namespace) if node['name'] != "
+        'for node in rig_launch_nodes(ports, namespace, side)]',
+        "for node in rig_launch_nodes(ports, namespace, side) if node['name'] != "
         "'stiffness_estimator']"))
     monkeypatch.setattr(sys.modules[__name__], 'LAUNCH', tmp_path)
     _, nodes = run_launch_file(monkeypatch, 'rig.launch.py',
                                {'ports': str(ports_file), 'namespace': ''})
     assert len(nodes) == len(RIG_NODES) - 1
     assert nodes != expected(rig_suite(load_rig_ports(ports_file)))
+
+
+@pytest.mark.parametrize('side', ['rig', 'workstation'])
+def test_each_side_of_a_split_launches_its_own_nodes(monkeypatch, ports_file, side):
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
+    _, nodes = run_launch_file(monkeypatch, 'rig.launch.py',
+                               {'ports': str(ports_file), 'side': side})
+    assert nodes == expected(on_side(rig_suite(load_rig_ports(ports_file)), side))
+    _, fake = run_launch_file(monkeypatch, 'fake_rig.launch.py', {'side': side})
+    names = [n['name'] for n in fake]
+    assert ('stiffness_estimator' in names) == (side == 'workstation')
+    assert ('fake_rig' in names) == (side == 'rig')
+    # A split with discovery kept to this machine could never meet its other half.
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with pytest.raises(ConfigError, match='LOCALHOST keeps to this machine'):
+        run_launch_file(monkeypatch, 'fake_rig.launch.py', {'side': side})
 
 
 def test_the_rig_launch_without_a_ports_file_is_one_line(monkeypatch):

@@ -330,3 +330,35 @@ def test_the_diagnostics_values_name_the_loop_the_motor_and_the_counts():
 def test_an_e_stop_publisher_that_cannot_reach_the_controller_is_named(best_effort, policy,
                                                                        said):
     assert rules.estop_unreachable('/e', best_effort, policy) == said
+
+
+def test_a_setpoint_not_given_again_within_setpoint_timeout_becomes_zero_until_a_new_one():
+    watch = rules.SetpointWatch(0.0, 1.0, now=0.0)
+    assert watch.current(100.0) == 0.0 and watch.timeouts == 0   # zero never times out
+    watch.refresh(12.0, now=100.0)
+    assert watch.current(100.9) == 12.0 and watch.silent_for(100.9) is None
+    watch.refresh(12.0, now=101.0)   # the same setpoint again is a refresh
+    assert watch.current(101.9) == 12.0
+    assert watch.current(102.1) == 0.0 and watch.silent_for(102.1) == pytest.approx(1.1)
+    assert watch.current(105.0) == 0.0 and watch.timeouts == 1   # one timeout, counted once
+    assert watch.given == 12.0
+    watch.refresh(8.0, now=105.0)
+    assert watch.current(105.5) == 8.0 and watch.silent_for(105.5) is None
+    assert watch.current(106.5) == 0.0 and watch.timeouts == 2
+
+
+def test_with_setpoint_timeout_zero_a_setpoint_holds_for_ever():
+    watch = rules.SetpointWatch(30.0, 0.0, now=0.0)
+    assert watch.current(1e6) == 30.0 and watch.silent_for(1e6) is None
+    watch.timeout = 2.0   # set at run time: from then on it counts
+    assert watch.current(1e6) == 0.0 and watch.timeouts == 1
+
+
+def test_a_running_loop_whose_setpoint_timed_out_is_a_warning_naming_the_timeout():
+    loop = ForceLoop(PdLaw())
+    loop.enable()
+    link = SimpleNamespace(state=LinkState.CONNECTED)
+    assert rules.controller_health(loop, link) == (Level.OK, 'running')
+    level, text = rules.controller_health(loop, link, 1.0)
+    assert level is Level.WARN and text == ('running at 0 N: no setpoint for over 1 s '
+                                            '(setpoint_timeout)')

@@ -97,6 +97,10 @@ class Probe:
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.setpoints = {k: n.create_publisher(Float64, f'/{c}/setpoint', reliable)
                           for k, c in CONTROLLERS.items()}
+        # Given again five times a second, as the trial runner does: the push controller's
+        # setpoint_timeout takes a setpoint its source stopped giving back to 0 N.
+        self.wanted = {k: 0.0 for k in CONTROLLERS}
+        n.create_timer(0.2, self._give_setpoints)
         self.enables = {k: n.create_client(SetBool, f'/{c}/enable')
                         for k, c in CONTROLLERS.items()}
         self.triggers: dict[str, object] = {}
@@ -129,6 +133,11 @@ class Probe:
                             s.message, {kv.key: kv.value for kv in s.values}, stamp, now)
                 self.latest[s.name] = seen
                 self.history.append((s.name, seen))
+
+    def _give_setpoints(self) -> None:
+        for key, value in self.wanted.items():
+            if value:
+                self.setpoints[key].publish(Float64(data=value))
 
     def _on_motors(self, message: JointState) -> None:
         self.motors = message
@@ -185,6 +194,7 @@ class Probe:
 
     def drive(self) -> None:
         """Enable both loops at their setpoints and wait until both motors push."""
+        self.wanted = dict(SETPOINTS)
         for key in CONTROLLERS:
             self.setpoints[key].publish(Float64(data=SETPOINTS[key]))
 
@@ -198,6 +208,7 @@ class Probe:
 
     def disable(self) -> None:
         """Zero both setpoints and disable both loops."""
+        self.wanted = {k: 0.0 for k in CONTROLLERS}
         for key in CONTROLLERS:
             self.setpoints[key].publish(Float64(data=0.0))
             self.call(self.enables[key], SetBool.Request(data=False), 5.0)

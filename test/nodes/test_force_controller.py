@@ -360,12 +360,47 @@ def test_a_setpoint_beyond_the_output_limits_is_refused_or_clamped_and_said(cont
     # By topic it cannot be refused: clamped, counted, and the parameter says what is in force.
     c.setpoint.publish(Float64(data=70.0))
     assert wait_for(lambda: c.node.setpoints_clamped == 1)
-    assert c.node._setpoint == 45.0
+    assert c.node._setpoints.given == 45.0
     assert wait_for(lambda: c.node.get_parameter('setpoint').value == 45.0)
     assert wait_for(lambda: c.value('setpoints_clamped') == '1')
     c.setpoint.publish(Float64(data=12.5))
     assert wait_for(lambda: c.node.get_parameter('setpoint').value == 12.5)
     assert c.node.setpoints_clamped == 1
+
+
+def test_a_setpoint_whose_source_goes_silent_ramps_to_zero_and_a_new_one_resumes(controller):
+    # The partition policy (docs/DEPLOYMENT.md): sensor at 5 N, the loop told 10 N, then
+    # nothing more from the setpoint's source.
+    c = controller({'setpoint_timeout': 0.5, 'setpoint_rate': 100.0})
+    c.sensor.value = 5.0
+    c.running_at(10.0)
+    c.setpoint.publish(Float64(data=10.0))
+    assert wait_for(lambda: c.value('setpoint_timeouts') == '1', timeout=5.0)
+    assert wait_for(lambda: c.status().level == b'\x01')   # WARN, and still running
+    assert 'no setpoint for over 0.5 s' in c.status().message
+    assert c.node.loop.state.value == 'running'
+    # Down the ramp (100 N/s) to the command of a 0 N setpoint against 5 N measured: the
+    # proportional term alone, 0.5 * -5 N, below zero: the loop still holds the force closed.
+    mark = len(c.motor.commands)
+    assert wait_for(lambda: len(c.motor.commands) > mark + 100)
+    newest = c.motor.commands[-1]
+    assert newest.armed and newest.drive == pytest.approx(-2.5 / 60.0, abs=1e-3)
+    # The parameter keeps what was last given; ~/state and diagnostics say what is in force.
+    assert c.node.get_parameter('setpoint').value == 10.0
+    c.setpoint.publish(Float64(data=10.0))   # the source again: the setpoint is back
+    assert wait_for(lambda: c.motor.commands[-1].drive > 0.1)
+    assert wait_for(lambda: c.status().level == b'\x00')
+    assert c.node._setpoints.timeouts == 1
+
+
+def test_with_no_setpoint_timeout_a_setpoint_holds_however_long_its_source_is_silent(controller):
+    c = controller({'setpoint_timeout': 0.0})
+    c.sensor.value = 5.0
+    c.running_at(10.0)
+    time.sleep(1.5)
+    newest = c.motor.commands[-1]
+    assert newest.armed and newest.drive > 0.1
+    assert c.value('setpoint_timeouts') == '0'
 
 
 def test_an_e_stop_from_a_volatile_publisher_reaches_the_loop(controller):

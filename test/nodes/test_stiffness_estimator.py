@@ -389,8 +389,11 @@ def test_on_the_fake_rig_prediction_and_inference_follow_the_rig(ros, tmp_path):
 
         rows = []
         for f1 in F1_STEPS:
-            setpoints['push_force_controller'].publish(Float64(data=f1))
-            time.sleep(HOLD)
+            # Given again through the hold, as the trial runner does: the push controller's
+            # setpoint_timeout takes a setpoint no longer given back to 0 N.
+            for _ in range(4):
+                setpoints['push_force_controller'].publish(Float64(data=f1))
+                time.sleep(HOLD / 4)
             end = time.time()
             series = {'truth pose': truth_pose, 'truth F1': truth_f1, 'displacement': screws,
                       'inferred F1': inferred}

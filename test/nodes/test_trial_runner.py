@@ -23,19 +23,8 @@ from softgrip_ros.trials.bag import bag_counts
 from softgrip_ros.trials.report import load_trial
 from softgrip_ros.trials.suite import FakeSuite
 
-from support.suite_watch import SHORT, MotorWatch, softgrip
+from support.suite_watch import LATCHED_ONCE, RATES, SHORT, MotorWatch, softgrip
 from support.waiting import wait_for
-
-#: Topics a trial bag must hold, each with a lower bound on its rate (messages per second of
-#: trial): the drivers' and controllers' configured rates, with room for a loaded machine.
-RATES = {
-    '/imu/data': 500, '/imu/data_raw': 500, '/grasp_load_cell/force': 40,
-    '/push_load_cell/force': 40, '/grasp_force_controller/state': 200,
-    '/push_force_controller/state': 200, '/fake_rig/truth/pose': 50,
-    '/stiffness_estimator/displacement': 20, '/stiffness_estimator/inferred_external_force': 20,
-}
-LATCHED_ONCE = ('/softgrip/trial/metadata', '/imu/calibration',
-                '/grasp_load_cell/calibration', '/push_load_cell/calibration')
 
 
 @pytest.fixture(scope='module')

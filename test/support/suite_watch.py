@@ -25,6 +25,19 @@ SHORT = {
     'steady': {'tolerance': 0.3, 'time': 0.5, 'timeout': 15.0},
     'external_force': {'from': 0.0, 'to': 4.0, 'step': 2.0, 'hold': 1.2, 'record': 0.4},
 }
+#: Topics a trial bag must hold, each with a lower bound on its rate (messages per second of
+#: trial): the drivers' and controllers' configured rates, with room for a loaded machine.
+RATES = {
+    '/imu/data': 500, '/imu/data_raw': 500, '/grasp_load_cell/force': 40,
+    '/push_load_cell/force': 40, '/grasp_force_controller/state': 200,
+    '/push_force_controller/state': 200, '/fake_rig/truth/pose': 50,
+    '/stiffness_estimator/displacement': 20, '/stiffness_estimator/inferred_external_force': 20,
+}
+#: Latched topics a trial bag must hold at least once.
+LATCHED_ONCE = ('/softgrip/trial/metadata', '/imu/calibration',
+                '/grasp_load_cell/calibration', '/push_load_cell/calibration')
+
+
 def softgrip(*args: str, **kwargs) -> subprocess.Popen:
     """Start the softgrip command as a user would (a process of its own)."""
     return subprocess.Popen([sys.executable, '-m', 'softgrip_ros.cli', *args],

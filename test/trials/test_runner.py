@@ -52,6 +52,7 @@ class MemoryRig:
         self.trip_at: float | None = None
         self.interrupt_at: float | None = None
         self.turning_for = 0.0   # s the IMU's orientation moves after a grasp is set
+        self.silent_between = (math.inf, math.inf)   # s: no forces reach the runner then
 
     def configure(self, configuration, rig_text):
         self.calls.append(('configure', configuration.name))
@@ -83,6 +84,10 @@ class MemoryRig:
             self.trip_at = None
             return 'grasp_force_controller: force data stale'
         return ''
+
+    def silent(self):
+        start, end = self.silent_between
+        return 'no grasp force for 1.0 s' if start <= self.clock.now < end else ''
 
     def capture_reference(self):
         self.calls.append(('capture', self.clock.now))
@@ -138,6 +143,31 @@ def test_a_trip_restarts_the_configuration_and_the_attempt_is_counted():
     trip = rig.events.index(failed[0])
     assert ('safe',) in rig.calls
     assert kinds(rig)[trip + 1] == 'configure'
+
+
+def test_a_rig_gone_silent_loses_the_attempt_and_the_events_say_when_it_went_and_came_back():
+    clock = Clock()
+    rig = MemoryRig(clock)
+    rig.silent_between = (1.0, 4.0)   # a partition during the first attempt's sweep
+    original = rig.configure
+
+    def configure(configuration, rig_text):
+        # As RosRig's: it returns once the rig's data flow again.
+        if rig.silent():
+            clock.now = rig.silent_between[1]
+        original(configuration, rig_text)
+    rig.configure = configure
+    runner(rig, clock).run()
+    order = kinds(rig)
+    silent = order.index('rig_silent')
+    assert order[silent:silent + 3] == ['rig_silent', 'attempt_failed', 'configure']
+    assert order[silent + 3] == 'rig_back' and order[-1] == 'trial_end'
+    went = rig.events[silent]
+    assert went['attempt'] == 1 and 'the rig went silent: no grasp force' in went['reason']
+    assert rig.events[silent + 3]['after'] == pytest.approx(4.0 - 1.0, abs=0.1)
+    # Made safe at once, and the configuration completed on its second attempt.
+    assert rig.calls[rig.calls.index(('configure', 'a'), 1) - 1] == ('safe',)
+    assert [e['attempt'] for e in rig.events if e['kind'] == 'release'] == [2]
 
 
 def test_a_grasp_that_never_settles_fails_the_trial_safely():
