@@ -577,14 +577,22 @@ def _fake_rig_ports() -> Any:
 def cmd_doctor(args: argparse.Namespace) -> int:
     """Check this computer and the rig; one line per finding; exit 1 if a trial would stop."""
     from softgrip_ros.bringup import doctor
+    from softgrip_ros.bringup.description import START_ORDER
     from softgrip_ros.bringup.rig_ports import load_rig_ports
     from softgrip_ros.ros_bringup import suite_nodes_running
 
     ports = load_rig_ports(args.rig) if args.rig else _fake_rig_ports() if args.fake else None
     findings = doctor.check_clock() + doctor.check_realtime()
-    running = suite_nodes_running()
-    findings += doctor.check_domain(running, os.environ.get('ROS_DOMAIN_ID', '0'))
-    if ports is None:
+    domain = os.environ.get('ROS_DOMAIN_ID', '0')
+    # The graph finds a suite on any machine; /proc finds one here that discovery is slow to show.
+    found = set(suite_nodes_running()) | set(doctor.local_suite_nodes(domain, START_ORDER))
+    running = doctor.clashing([name for name in START_ORDER if name in found], args.side)
+    findings += doctor.check_domain(running, domain)
+    findings += doctor.check_discovery(args.side, os.environ)
+    if args.side == 'workstation':
+        findings.append(doctor.Finding('ports', '-', doctor.OK, "the boards are the rig's "
+                                       "computer's to check: softgrip doctor --side rig there"))
+    elif ports is None:
         findings.append(doctor.Finding('ports', '-', doctor.WARN, 'no --rig PORTS_FILE (or '
                                        '--fake): the boards, the I2C bus and the calibrations '
                                        'were not checked'))
@@ -771,6 +779,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                           'calibrations this ports file names')
     rig.add_argument('--fake', action='store_true',
                      help="check the fake rig's ports (its default run directory)")
+    doctor.add_argument('--side', choices=('all', 'rig', 'workstation'), default='all',
+                        help="one computer of a split (docs/DEPLOYMENT.md): the other side's "
+                             'nodes are expected, and discovery must reach past this machine')
     doctor.add_argument('--listen', type=positive_float, default=2.5,
                         help='seconds to listen to each board (default 2.5: an Uno resets '
                              'when its port opens)')

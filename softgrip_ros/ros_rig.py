@@ -31,6 +31,7 @@ import threading
 import time
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
@@ -58,13 +59,14 @@ from softgrip_ros.nodes._companion import hand_taken_subscription
 from softgrip_ros.nodes.recorder import TopicRecorder
 from softgrip_ros.threads import name_os_thread
 from softgrip_ros.trials.bag import BagWriter
-from softgrip_ros.trials.prepare import prepare_trial
+from softgrip_ros.trials.prepare import FAKE_POSE_PART, prepare_trial
 from softgrip_ros.trials.protocol import Configuration
 from softgrip_ros.trials.runner import (
     ATTEMPTS,
     GRASP,
     PUSH,
     Progress,
+    RigSilentError,
     TrialError,
     TrialInterrupted,
     TrialRunner,
@@ -93,6 +95,9 @@ START_SETTLE = 2.0   # s after a fake suite is ready, before the first enable
 RIG_SILENT = 1.0
 #: s between two sends of the same nonzero setpoint: four to a setpoint_timeout of 1 s.
 SETPOINT_REFRESH = 0.25
+#: The controllers' /diagnostics status names, each to its node name.
+CONTROLLER_STATUS = {f'softgrip force_controller {c}': c for c in CONTROLLERS.values()}
+
 
 def call_with_resend(client: Any, request: Any, timeout: float, *,
                      resend_every: float | None = None, resends: int = 2) -> Any:
@@ -159,8 +164,10 @@ class RosRig:
         self._setpoints = {k: n.create_publisher(Float64, f'/{c}/setpoint', 10)
                            for k, c in CONTROLLERS.items()}
         # What each controller was told last, given again while nonzero: a controller with a
-        # setpoint_timeout takes a setpoint whose source went quiet back to 0 N.
+        # setpoint_timeout takes a setpoint whose source went quiet back to 0 N. One lock over
+        # each change and its publish: a send again must never land after a make-safe's zero.
         self._given = {k: 0.0 for k in CONTROLLERS}
+        self._setpoint_lock = threading.Lock()
         n.create_timer(SETPOINT_REFRESH, self._give_again)
         self._enable = {k: n.create_client(SetBool, f'/{c}/enable')
                         for k, c in CONTROLLERS.items()}
@@ -177,6 +184,11 @@ class RosRig:
         # starts: a workstation that stopped (SIGSTOP, a suspended laptop) sees the rig's
         # samples again the moment it runs, but what happened meanwhile spoiled the attempt.
         self._gap = ''
+        # A controller whose setpoint ran out (its setpoint_timeouts count rose), kept likewise:
+        # a gap shorter than RIG_SILENT can still unload the push.
+        self._ran_out = ''
+        self._timeouts: dict[str, int] = {}
+        n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         self._faults: dict[str, str] = {k: '' for k in CONTROLLERS}
         self.calibrations: dict[str, str] = {}
         n.create_subscription(WrenchStamped, '/grasp_load_cell/force', self._on_grasp,
@@ -226,6 +238,19 @@ class RosRig:
                 self._gap = f'no grasp force for {now - self._grasp[1]:.1f} s'
             self._grasp = (message.wrench.force.x, now)
 
+    def _on_diagnostics(self, message: DiagnosticArray) -> None:
+        for status in message.status:
+            controller = CONTROLLER_STATUS.get(status.name)
+            counts = [v.value for v in status.values if v.key == 'setpoint_timeouts']
+            if controller is None or not counts or not counts[0].isdigit():
+                continue
+            count = int(counts[0])
+            with self._lock:
+                # A rise, not a level: a restarted controller counts from zero again.
+                if count > self._timeouts.get(controller, count):
+                    self._ran_out = f'{controller} heard no setpoint for over its setpoint_timeout'
+                self._timeouts[controller] = count
+
     def _on_calibration(self, topic: str, message: String) -> None:
         with self._lock:
             self.calibrations[topic] = message.data
@@ -243,7 +268,13 @@ class RosRig:
         self._events.publish(String(data=json.dumps({'time': time.time(), **payload})))
 
     def configure(self, configuration: Configuration, rig_text: str) -> None:
-        """Bring the fake suite up with the configuration, or ask the operator to fit it."""
+        """Bring the fake suite up with the configuration, or ask the operator to fit it.
+
+        After a silence, first the rig is waited for and made safe again, before anything else
+        (an operator's hands on the fingertips, the cube seated again).
+        """
+        if self.unsafe or self.silent():
+            self._back_and_safe()
         if self.fake:
             # A retry of the same configuration keeps the suite: starting eight processes
             # loads this machine more than anything in a trial, and that is when a
@@ -258,6 +289,13 @@ class RosRig:
             self.ask(f'fit the {configuration.diameter * 1e3:g} mm fingertips of E = '
                      f'{configuration.youngs_modulus / 1e6:g} MPa (configuration '
                      f'{configuration.name}), then press Enter')
+            if FAKE_POSE_PART in self.pose_topic:
+                # A fake rig this runner did not start (the other computer of a split): each
+                # attempt begins with its cube seated, as a fake suite of the runner's own
+                # does. A cube let go at the last release may have settled out of the push's
+                # reach. The fake rig seats it only with both motors disabled.
+                self.make_safe()
+                self._reset_cube()
             self._set_estimator_model(configuration, rig_text)
         self._wait_ready()
 
@@ -286,6 +324,27 @@ class RosRig:
         self._fresh_start = True
         with self._lock:
             self._grasp = None
+
+    def _back_and_safe(self) -> None:
+        """Wait for the rig's forces (SUITE_READY_TIMEOUT s), then make it safe again if needed.
+
+        A make-safe sent during a partition may not have reached the controllers; the rig may
+        still grasp. A dead fake suite is left to the restart that follows.
+        """
+        deadline = time.monotonic() + SUITE_READY_TIMEOUT
+        while self.grasp_force() is None:
+            if self.suite is not None and self.suite.dead():
+                return
+            if time.monotonic() > deadline:
+                raise TrialError(f'the rig did not come back within {SUITE_READY_TIMEOUT:.0f} s '
+                                 '(no grasp force): it is as its controllers left it, the grasp '
+                                 'held and the push at 0 N')
+            time.sleep(0.1)
+        if self.unsafe:
+            self.make_safe()
+            if self.unsafe:
+                raise TrialError('the rig is back but could not be made safe: '
+                                 + '; '.join(self.unsafe))
 
     def _reset_cube(self) -> None:
         """Seat the cube again after a failed attempt (a dropped grasp may have spun it)."""
@@ -347,13 +406,8 @@ class RosRig:
                         self._fresh_start = False
                         time.sleep(START_SETTLE)
                     with self._lock:
-                        self._gap = ''   # a new attempt: only gaps from now on count
-                    if self.unsafe:
-                        # The last make-safe did not reach it (a partition): now it can.
-                        self.make_safe()
-                        if self.unsafe:
-                            raise TrialError('the rig is back but could not be made safe: '
-                                             + '; '.join(self.unsafe))
+                        # A new attempt: only what happens from now on counts.
+                        self._gap = self._ran_out = ''
                     return
             if self.suite is not None and self.suite.dead():
                 dead = self.suite.dead()[0]
@@ -384,6 +438,8 @@ class RosRig:
         deadline = time.monotonic() + ENABLE_TIMEOUT
         answers: list[str] = []
         while time.monotonic() < deadline:
+            if why := self.silent():
+                raise RigSilentError(f'the rig went silent: {why}')
             answer = call_with_resend(self._enable[controller], SetBool.Request(data=True), 5.0)
             if answer is not None:
                 answers.append(answer.message)
@@ -403,26 +459,28 @@ class RosRig:
 
     def set_force(self, controller: str, newtons: float) -> None:
         """Publish a setpoint; a nonzero one is given again every SETPOINT_REFRESH s."""
-        self._given[controller] = float(newtons)
-        self._setpoints[controller].publish(Float64(data=float(newtons)))
+        with self._setpoint_lock:
+            self._given[controller] = float(newtons)
+            self._setpoints[controller].publish(Float64(data=float(newtons)))
 
     def _give_again(self) -> None:
         # Not to a rig that cannot be heard: setpoints queued during a partition would all
         # arrive together when it ends, ahead of the make-safe zeros.
         if self.silent():
             return
-        for key, newtons in list(self._given.items()):
-            if newtons:
-                self._setpoints[key].publish(Float64(data=newtons))
+        with self._setpoint_lock:
+            for key, newtons in self._given.items():
+                if newtons:
+                    self._setpoints[key].publish(Float64(data=newtons))
 
     def silent(self) -> str:
         """Return why the rig seems out of reach ('' if it does not).
 
-        No grasp force for RIG_SILENT s now, or a gap as long between two since this attempt
-        began.
+        No grasp force for RIG_SILENT s now, a gap as long between two, or a controller whose
+        setpoint ran out, since this attempt began.
         """
         with self._lock:
-            grasp, gap = self._grasp, self._gap
+            grasp, gap = self._grasp, self._gap or self._ran_out
         if gap or grasp is None:
             return gap   # none yet: configure() waits for the first
         age = time.monotonic() - grasp[1]

@@ -50,6 +50,8 @@ ESTOP = '/softgrip/estop'
 #: Where a node may run: ``all`` is one computer; a split has the ``rig`` computer (the one
 #: wired to the boards) and the ``workstation``.
 SIDES = ('all', 'rig', 'workstation')
+#: The values of ROS_AUTOMATIC_DISCOVERY_RANGE that rcl knows ('': unset, Jazzy's SUBNET).
+DISCOVERY_RANGES = ('', 'SUBNET', 'SYSTEM_DEFAULT', 'LOCALHOST', 'OFF')
 
 
 @dataclass(frozen=True)
@@ -247,6 +249,11 @@ def _motor(board: Mapping[str, Any]) -> dict[str, ParamValue]:
     return {'motor_port': board['port'], 'motor_id': board.get('motor_id', 0)}
 
 
+def side_of(name: str) -> str:
+    """Return the side of a split that the suite's node ``name`` runs on (as NodeSpec.side)."""
+    return 'workstation' if name == ESTIMATOR else 'rig'
+
+
 def on_side(specs: Iterable[NodeSpec], side: str) -> list[NodeSpec]:
     """Return the nodes of ``specs`` that run on ``side`` (one of :data:`SIDES`)."""
     if side not in SIDES:
@@ -257,23 +264,26 @@ def on_side(specs: Iterable[NodeSpec], side: str) -> list[NodeSpec]:
 def discovery_refusal(side: str, environ: Mapping[str, str]) -> str:
     """Return why this machine's ROS settings cannot reach the other side, or ''.
 
-    One side of a split must find the other over the network: ROS 2 Jazzy's discovery range
-    must not be ``LOCALHOST`` (unless ``ROS_STATIC_PEERS`` names the other machine) nor
-    ``OFF``, and the deprecated ``ROS_LOCALHOST_ONLY=1`` keeps to this machine too.
+    One side of a split must find the other over the network. rcl (Jazzy) keeps to this
+    machine with ``ROS_LOCALHOST_ONLY=1`` whatever else is set, and with a discovery range of
+    ``LOCALHOST`` unless ``ROS_STATIC_PEERS`` names the other machine; ``OFF`` finds nobody,
+    and a value rcl does not know makes it assume this machine only.
     """
     if side == 'all':
         return ''
     needs = (f'--side {side} needs the other computer: set ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET'
              ' (or ROS_STATIC_PEERS=<its address>) and the same ROS_DOMAIN_ID on both')
-    scope = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
+    if environ.get('ROS_LOCALHOST_ONLY', '').strip() == '1':
+        return f'ROS_LOCALHOST_ONLY=1 keeps to this machine, whatever else is set: {needs}'
+    scope = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '')
+    if scope not in DISCOVERY_RANGES:
+        return (f'ROS_AUTOMATIC_DISCOVERY_RANGE={scope!r} is none of '
+                f'{", ".join(r for r in DISCOVERY_RANGES if r)}, so rcl keeps to this machine: '
+                f'{needs}')
     if scope == 'OFF':
         return f'ROS_AUTOMATIC_DISCOVERY_RANGE=OFF finds no other node: {needs}'
-    if environ.get('ROS_STATIC_PEERS', '').strip():
-        return ''
-    if scope == 'LOCALHOST':
+    if scope == 'LOCALHOST' and not environ.get('ROS_STATIC_PEERS', '').strip():
         return f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST keeps to this machine: {needs}'
-    if environ.get('ROS_LOCALHOST_ONLY', '').strip() == '1' and not scope:
-        return f'ROS_LOCALHOST_ONLY=1 keeps to this machine: {needs}'
     return ''
 
 

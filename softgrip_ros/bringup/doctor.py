@@ -20,7 +20,7 @@ The checks, in the order they run:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 import os
@@ -29,7 +29,7 @@ import threading
 import time
 from typing import Any, Protocol
 
-from softgrip_ros.bringup.description import FAKE_RIG
+from softgrip_ros.bringup.description import FAKE_RIG, discovery_refusal, side_of
 from softgrip_ros.bringup.rig_ports import IMU, LOAD_CELLS, RigPorts
 from softgrip_ros.control.realtime import use_fifo_priority
 from softgrip_ros.devices import protocol
@@ -42,6 +42,11 @@ LOOP_PRIORITY = 40
 #: sketch runs and sends its first HEARTBEAT (10 a second after that).
 LISTEN_S = 2.5
 BAUD = 500000
+#: How a node of the suite appears on a command line: ``python -m softgrip_ros.nodes.<x>``, or
+#: ros2 run's console script ``.../lib/softgrip_ros/<x>``.
+NODE_MODULES = 'softgrip_ros.nodes.'
+EXECUTABLES = frozenset({'fake_rig', 'imu_driver', 'load_cell', 'force_controller',
+                         'stiffness_estimator'})
 #: A calibration older than this is worth doing again (the cells drift, fingertips change).
 STALE_CALIBRATION_DAYS = 30
 MPU6050_WHO_AM_I = (0x68,)
@@ -142,6 +147,69 @@ def check_domain(running: list[str], domain: str) -> list[Finding]:
                         'up), or give this one another ROS_DOMAIN_ID')]
     note = '; a fake rig runs here' if FAKE_RIG in running else ''
     return [Finding('domain', f'ROS_DOMAIN_ID {domain}', OK, f'no other suite running{note}')]
+
+
+def local_suite_nodes(domain: str, names: Iterable[str],
+                      proc: Path = Path('/proc')) -> list[str]:
+    """Return which of the suite's nodes ``names`` run on this machine in ROS domain ``domain``.
+
+    Read from /proc, where a node's process is there at once, whereas discovery can take
+    seconds to show a node (much longer for one just restarted): a second suite on this
+    machine would fight the first for its boards whether or not discovery has caught up. A
+    node is ``python -m softgrip_ros.nodes.<executable>`` or ros2 run's console script, named
+    by its ``__node:=`` remapping; its domain is the ``ROS_DOMAIN_ID`` it was started with.
+    """
+    wanted = set(names)
+    found = set()
+    for cmdline in proc.glob('[0-9]*/cmdline'):
+        try:
+            words = [w.decode(errors='replace') for w in cmdline.read_bytes().split(b'\0') if w]
+            environ = (cmdline.parent / 'environ').read_bytes().split(b'\0')
+        except OSError:
+            continue  # gone meanwhile, or not ours to read
+        node = _suite_node(words)
+        if node not in wanted:
+            continue
+        theirs = next((e.split(b'=', 1)[1].decode(errors='replace') for e in environ
+                       if e.startswith(b'ROS_DOMAIN_ID=')), '')
+        if (theirs.strip() or '0') == (domain.strip() or '0'):
+            found.add(node)
+    return sorted(found)
+
+
+def _suite_node(words: list[str]) -> str:
+    """Return the node a command line runs ('' when it runs none of the suite's)."""
+    executable = ''
+    for i, word in enumerate(words[:3]):
+        if word == '-m' and i + 1 < len(words) and words[i + 1].startswith(NODE_MODULES):
+            executable = words[i + 1][len(NODE_MODULES):]
+        elif '/softgrip_ros/' in word and Path(word).name in EXECUTABLES:
+            executable = Path(word).name
+    if not executable:
+        return ''
+    remapped = [w.split(':=', 1)[1] for w in words if w.startswith('__node:=')]
+    return remapped[-1] if remapped else executable
+
+
+def check_discovery(side: str, environ: Mapping[str, str]) -> list[Finding]:
+    """Check, for one side of a split (docs/DEPLOYMENT.md), that discovery leaves this machine."""
+    if side == 'all':
+        return []
+    if reason := discovery_refusal(side, environ):
+        return [Finding('discovery', side, FAIL, reason)]
+    scope = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '') or 'SUBNET (unset)'
+    peers = environ.get('ROS_STATIC_PEERS', '').strip()
+    return [Finding('discovery', side, OK, f'range {scope}'
+                    + (f', static peers {peers}' if peers else '')
+                    + ': the other computer needs the same ROS_DOMAIN_ID')]
+
+
+def clashing(running: Iterable[str], side: str) -> list[str]:
+    """Return the nodes of ``running`` that a suite started on ``side`` would clash with.
+
+    On one side of a split, the other side's nodes are the other half, not a second suite.
+    """
+    return [name for name in running if side == 'all' or side_of(name) == side]
 
 
 def check_ports(ports: RigPorts, access: Callable[[str, int], bool] = os.access,

@@ -225,21 +225,26 @@ class SetpointWatch:
         return self._given[0]
 
     def current(self, now: float) -> float:
-        """Return the setpoint in force at ``now`` (N): 0.0 once a nonzero one has timed out."""
+        """Return the setpoint in force at ``now`` (N): 0.0 once a nonzero one has timed out.
+
+        A timed-out setpoint stays ended until a new one is given, whatever ``timeout``
+        becomes meanwhile: a longer timeout, or 0, never brings the old force back. A
+        non-finite setpoint is passed on as it is, for the loop to trip on.
+        """
         setpoint, at = given = self._given
-        if self.timeout <= 0.0 or setpoint == 0.0 or now - at <= self.timeout:
+        if self._ended is given:
+            return 0.0
+        if (self.timeout <= 0.0 or setpoint == 0.0 or not math.isfinite(setpoint)
+                or now - at <= self.timeout):
             return setpoint
-        if self._ended is not given:
-            self._ended = given
-            self.timeouts += 1
+        self._ended = given
+        self.timeouts += 1
         return 0.0
 
     def silent_for(self, now: float) -> float | None:
         """Return how long (s) the source of a timed-out setpoint has been silent, else None."""
-        setpoint, at = self._given
-        if self.timeout <= 0.0 or setpoint == 0.0 or now - at <= self.timeout:
-            return None
-        return now - at
+        setpoint, at = given = self._given
+        return now - at if self._ended is given else None
 
 
 def settings_from(values: Mapping[str, Any]) -> tuple[PdSettings, SafetySettings]:

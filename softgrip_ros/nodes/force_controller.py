@@ -318,9 +318,8 @@ class ForceControllerNode(Node):
         if self._setpoints.timeouts != self._timeouts_reported:
             self._timeouts_reported = self._setpoints.timeouts
             self.get_logger().warning(
-                f'no setpoint for {silent_for or self._p["setpoint_timeout"]:.1f} s '
-                f'(setpoint_timeout {self._p["setpoint_timeout"]:g} s): the setpoint is 0 N '
-                'until a new one comes')
+                f'no setpoint for over setpoint_timeout ({self._p["setpoint_timeout"]:g} s): '
+                'the setpoint became 0 N until a new one comes')
         level, text = rules.controller_health(
             self.loop, self.link, None if silent_for is None else self._setpoints.timeout)
         name = f'softgrip force_controller {self.get_name()}'

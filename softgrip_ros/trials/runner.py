@@ -154,12 +154,13 @@ class TrialRunner:
                 self.completed.append(configuration.name)
                 return
             except TrippedError as exc:
-                self.rig.make_safe()
-                reasons.append(str(exc))
                 if isinstance(exc, RigSilentError):
+                    # Said before the make-safe, which may wait seconds on a rig out of reach.
                     self._silent_since = self._clock()
                     self.rig.event({'kind': 'rig_silent', 'configuration': configuration.name,
                                     'attempt': attempt, 'reason': str(exc)})
+                self.rig.make_safe()
+                reasons.append(str(exc))
                 self.rig.event({'kind': 'attempt_failed', 'configuration': configuration.name,
                                 'attempt': attempt, 'reason': str(exc)})
                 self._sleep(1.0)  # let the cube come back to rest before the next grasp

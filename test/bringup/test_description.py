@@ -20,6 +20,7 @@ from softgrip_ros.bringup.description import (
     on_side,
     parameter_text,
     rig_suite,
+    side_of,
     stop_order,
 )
 from softgrip_ros.bringup.rig_ports import BOARDS, load_rig_ports, parse_rig_ports
@@ -133,16 +134,20 @@ def test_a_split_keeps_every_board_and_the_force_path_on_the_rig_and_the_estimat
             assert topic.split('/')[1] in rig
     with pytest.raises(ConfigError, match="side 'lab': expected one of all, rig, workstation"):
         on_side(every, 'lab')
+    assert all(side_of(s.name) == s.side for s in every)
 
 
 @pytest.mark.parametrize('environ, refused', [
     ({}, ''),
     ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, ''),
-    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'localhost'}, 'LOCALHOST keeps to this machine'),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, 'LOCALHOST keeps to this machine'),
     ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': '192.168.1.20'}, ''),
     ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'OFF', 'ROS_STATIC_PEERS': '192.168.1.20'},
      'OFF finds no other node'),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'subnet'}, "'subnet' is none of SUBNET"),
     ({'ROS_LOCALHOST_ONLY': '1'}, 'ROS_LOCALHOST_ONLY=1 keeps to this machine'),
+    ({'ROS_LOCALHOST_ONLY': '1', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+      'ROS_STATIC_PEERS': '192.168.1.20'}, 'whatever else is set'),
 ])
 def test_a_side_of_a_split_needs_discovery_beyond_this_machine(environ, refused):
     reason = discovery_refusal('rig', environ)

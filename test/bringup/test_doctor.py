@@ -103,6 +103,44 @@ def test_domain_with_another_suite_fails_naming_its_nodes():
 
 # 4. ports ---------------------------------------------------------------------------------
 
+def test_the_suite_s_nodes_on_this_machine_are_found_by_their_processes_and_domain(tmp_path):
+    def process(pid: int, argv: list[str], domain: str | None) -> None:
+        folder = tmp_path / str(pid)
+        folder.mkdir()
+        (folder / 'cmdline').write_bytes(b'\0'.join(a.encode() for a in argv) + b'\0')
+        environ = [b'HOME=/root'] + ([f'ROS_DOMAIN_ID={domain}'.encode()] if domain else [])
+        (folder / 'environ').write_bytes(b'\0'.join(environ) + b'\0')
+
+    python = '/usr/bin/python3'
+    process(10, [python, '-m', 'softgrip_ros.nodes.force_controller', '--ros-args', '-r',
+                 '__node:=grasp_force_controller'], '42')
+    process(11, [python, '/opt/ros/jazzy/lib/softgrip_ros/load_cell', '--ros-args', '-r',
+                 '__node:=push_load_cell', '--params-file', 'x.yaml'], '42')
+    process(12, [python, '-m', 'softgrip_ros.nodes.imu_driver'], None)   # domain 0
+    process(13, [python, '-m', 'softgrip_ros.cli', 'doctor', '--fake'], '42')
+    process(14, [python, '-m', 'softgrip_ros.nodes.fake_rig', '--ros-args', '-r',
+                 '__node:=est_rig'], '42')   # a name the suite does not use
+    (tmp_path / '15').mkdir()   # gone while it was read
+    names = ('fake_rig', 'imu_driver', 'grasp_load_cell', 'push_load_cell',
+             'grasp_force_controller')
+    assert doctor.local_suite_nodes('42', names, tmp_path) == ['grasp_force_controller',
+                                                               'push_load_cell']
+    assert doctor.local_suite_nodes('0', names, tmp_path) == ['imu_driver']
+    assert doctor.local_suite_nodes('', names, tmp_path) == ['imu_driver']
+
+
+def test_on_one_side_of_a_split_the_other_half_is_no_clash_and_discovery_must_leave():
+    running = ['imu_driver', 'grasp_force_controller', 'stiffness_estimator']
+    assert doctor.clashing(running, 'all') == running
+    assert doctor.clashing(running, 'rig') == ['imu_driver', 'grasp_force_controller']
+    assert doctor.clashing(running, 'workstation') == ['stiffness_estimator']
+    assert doctor.check_discovery('all', {}) == []
+    ok = doctor.check_discovery('rig', {'ROS_STATIC_PEERS': '10.0.0.2'})
+    assert [f.level for f in ok] == [doctor.OK] and 'static peers 10.0.0.2' in ok[0].message
+    refused = doctor.check_discovery('workstation', {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'OFF'})
+    assert [f.level for f in refused] == [doctor.FAIL]
+
+
 def test_ports_missing_or_forbidden_fail_with_their_fix(tmp_path):
     checked = doctor.check_ports(
         ports(tmp_path), exists=lambda p: 'motor_push' not in p,

@@ -354,6 +354,24 @@ def test_with_setpoint_timeout_zero_a_setpoint_holds_for_ever():
     assert watch.current(1e6) == 0.0 and watch.timeouts == 1
 
 
+def test_a_timed_out_setpoint_never_comes_back_by_itself():
+    watch = rules.SetpointWatch(0.0, 1.0, now=0.0)
+    watch.refresh(5.0, now=0.0)
+    assert watch.current(2.0) == 0.0
+    # Neither a longer timeout nor none at all brings the old force back: only a new setpoint.
+    for timeout in (10.0, 0.0):
+        watch.timeout = timeout
+        assert watch.current(2.5) == 0.0 and watch.silent_for(2.5) == pytest.approx(2.5)
+    watch.refresh(5.0, now=3.0)
+    assert watch.current(3.1) == 5.0 and watch.timeouts == 1
+
+
+def test_a_non_finite_setpoint_is_passed_on_to_trip_the_loop_however_old():
+    watch = rules.SetpointWatch(0.0, 1.0, now=0.0)
+    watch.refresh(math.nan, now=0.0)
+    assert math.isnan(watch.current(100.0)) and watch.timeouts == 0
+
+
 def test_a_running_loop_whose_setpoint_timed_out_is_a_warning_naming_the_timeout():
     loop = ForceLoop(PdLaw())
     loop.enable()

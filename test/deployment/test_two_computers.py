@@ -11,10 +11,12 @@ stops for as long (SIGSTOP), unloads the push while the grasp holds, and the tri
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 import json
 import os
 from pathlib import Path
 import signal
+import subprocess
 import sys
 import time
 
@@ -29,8 +31,9 @@ from support.suite_watch import LATCHED_ONCE, RATES, SHORT
 from support.waiting import wait_for
 
 PROBE = str(Path(__file__).resolve().parents[1] / 'support' / 'side_probe.py')
-#: s the link stays down, or the workstation stopped, in the middle of a hold.
-CUT = 3.0
+#: Two F1 steps with a long hold, so that a cut begun once the push is at 2 N falls inside it.
+CUT_PROTOCOL = {**SHORT, 'protocol': 'cut', 'external_force': {
+    'from': 0.0, 'to': 2.0, 'step': 2.0, 'hold': 3.0, 'record': 0.5}}
 #: The push controller's setpoint_timeout (config/force_controllers.yaml) and the most a
 #: setpoint may wait for its next send (ros_rig.SETPOINT_REFRESH): the push's load is off by
 #: then, with room for its ramp (100 N/s from 2 N) and for a loaded machine.
@@ -52,6 +55,8 @@ class Split:
                                 or self.up[s].poll() is not None, 120), self.log(side)
                 assert self.up[side].poll() is None, self.log(side)
             self.watch_file = root / 'rig_watch.jsonl'
+            self._records: list[dict] = []
+            self._read = 0
             self.watch = self.net.start('rig', [sys.executable, PROBE, 'watch',
                                                 str(self.watch_file)], root,
                                         log=root / 'rig_watch.log')
@@ -65,9 +70,14 @@ class Split:
         return (self.root / f'up_{side}.log').read_text(errors='replace')
 
     def records(self) -> list[dict]:
-        """Return the rig-side watch's records so far."""
-        lines = self.watch_file.read_text().splitlines()
-        return [json.loads(line) for line in lines if line.endswith('}')]
+        """Return the rig-side watch's records so far (read on from where the last call ended)."""
+        with open(self.watch_file, 'rb') as handle:
+            handle.seek(self._read)
+            data = handle.read()
+        whole = data[:data.rfind(b'\n') + 1]   # a line still being written waits
+        self._read += len(whole)
+        self._records += [json.loads(line) for line in whole.splitlines()]
+        return self._records
 
     def states(self, name: str, start: float, end: float = float('inf')) -> list[dict]:
         """Return the watched ``~/state`` records of controller ``name`` in [start, end]."""
@@ -79,7 +89,7 @@ class Split:
         return [r for r in self.records()
                 if 'fault' in r and r['text'] and start <= r['t'] <= end]
 
-    def trial(self, protocol: str, out: Path):
+    def trial(self, protocol: str, out: Path) -> subprocess.Popen:
         """Start `softgrip trial run` on the workstation; return its process."""
         return self.net.start('workstation', self.net.softgrip(
             'trial', 'run', protocol, '--assume-fitted', '--out', str(out)), self.root,
@@ -99,20 +109,20 @@ class Split:
 
 
 @pytest.fixture(scope='module')
-def split(tmp_path_factory):
+def split(tmp_path_factory) -> Iterator[Split]:
     made = Split(tmp_path_factory.mktemp('split'))
     yield made
     made.close()
 
 
 @pytest.fixture(scope='module')
-def short_protocol(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp('protocol') / 'short.yaml'
-    path.write_text(yaml.safe_dump(SHORT))
+def cut_protocol(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp('protocol') / 'cut.yaml'
+    path.write_text(yaml.safe_dump(CUT_PROTOCOL))
     return path
 
 
-def finished(process, log: Path, timeout: float = 300.0) -> str:
+def finished(process: subprocess.Popen, log: Path, timeout: float = 300.0) -> str:
     """Wait for a trial to end; return its output, failing with it unless it exited 0."""
     try:
         process.wait(timeout=timeout)
@@ -175,12 +185,15 @@ def test_an_e_stop_from_the_workstation_reaches_both_controllers_within_100_ms(s
     assert all(0.0 < v <= 0.100 for v in latencies.values()), latencies
 
 
-@pytest.mark.parametrize('cut', ['link down', 'workstation stopped'])
+@pytest.mark.parametrize('cut, seconds', [
+    ('link down', 3.0), ('workstation stopped', 3.0),
+    # Longer than the make-safe's resends: it cannot reach the rig, and is made again after.
+    ('link down', 8.0)])
 def test_a_cut_mid_hold_unloads_the_push_holds_the_grasp_and_the_trial_recovers(
-        split, short_protocol, tmp_path, cut):
+        split, cut_protocol, tmp_path, cut, seconds):
     out = tmp_path / 'trial'
     started = time.time()
-    trial = split.trial(str(short_protocol), out)
+    trial = split.trial(str(cut_protocol), out)
     # The middle of this trial's 2 N hold: the push's ramped setpoint has reached it.
     assert wait_for(lambda: any(r['setpoint'] >= 1.99 for r in split.states(
         'push_force_controller', started)) or trial.poll() is not None, 180), (
@@ -193,14 +206,14 @@ def test_a_cut_mid_hold_unloads_the_push_holds_the_grasp_and_the_trial_recovers(
     else:
         os.kill(trial.pid, signal.SIGSTOP)
     try:
-        time.sleep(CUT)
+        time.sleep(seconds)
     finally:
         end = time.time()
         if cut == 'link down':
             split.net.link(True)
         else:
             os.kill(trial.pid, signal.SIGCONT)
-    finished(trial, tmp_path / 'trial.log')
+    log = finished(trial, tmp_path / 'trial.log')
 
     # The rig's side, on its own through the cut: no trip, the grasp held at 30 N, and the
     # push's setpoint ran out (setpoint_timeout) and its load came off, to stay off.
@@ -210,13 +223,18 @@ def test_a_cut_mid_hold_unloads_the_push_holds_the_grasp_and_the_trial_recovers(
     assert all(abs(r['measured'] - 30.0) < 1.5 for r in grasp), (
         min(r['measured'] for r in grasp), max(r['measured'] for r in grasp))
     push = split.states('push_force_controller', begin, end)
+    # Pushing at 2 N when the cut began, by its setpoint and by its load cell.
     assert push[0]['setpoint'] == pytest.approx(2.0, abs=0.01), push[:3]
+    assert push[0]['measured'] == pytest.approx(2.0, abs=0.5), push[:3]
     unloaded = next((r['t'] for r in push if r['setpoint'] == 0.0), None)
     assert unloaded is not None and unloaded - begin <= PUSH_UNLOADED_BY, (
         'the push kept its load through the cut',
         [(round(r['t'] - begin, 2), r['setpoint']) for r in push[::10]])
     assert all(r['setpoint'] == 0.0 for r in push if r['t'] >= unloaded)
     assert all(r['command'] <= push[0]['command'] + 0.5 for r in push)
+    # The load itself came off: the push's load cell reads about nothing by the cut's end.
+    settled = [r for r in push if r['t'] >= unloaded + 0.5]
+    assert settled and all(abs(r['measured']) < 0.5 for r in settled), settled[-3:]
 
     # The workstation's side: the attempt was lost to the silence, which the bag marks, and
     # the configuration completed on the next attempt.
@@ -226,11 +244,18 @@ def test_a_cut_mid_hold_unloads_the_push_holds_the_grasp_and_the_trial_recovers(
     back = next(e for e in data.events if e['kind'] == 'rig_back')
     assert back['time'] >= end and kinds[-1] == 'trial_end', kinds
     summary = json.loads((out / 'summary.json').read_text())
-    assert [s['f1_n'] for s in summary['steps']] == [0.0, 2.0, 4.0]
-    # After the cut the runner's make-safe reached the rig: both loops disabled.
-    stopped = [next((r['t'] for r in split.states(name, end) if not r['running']), None)
+    assert [s['f1_n'] for s in summary['steps']] == [0.0, 2.0]
+    # And the attempt after it pushed as asked (a retry seats the fake rig's cube again).
+    assert [round(s['applied_f1_n'], 1) for s in summary['steps']] == [0.0, 2.0], summary
+    # Once the rig was back, and before the next attempt began, the runner's make-safe
+    # reached it: both loops disabled. A long cut outlasts the first make-safe's resends, and
+    # then the rig is made safe again.
+    stopped = [next((r['t'] for r in split.states(name, end, back['time'])
+                     if not r['running']), None)
                for name in ('grasp_force_controller', 'push_force_controller')]
-    assert None not in stopped, stopped
+    assert None not in stopped, (stopped, log[-2000:])
+    if seconds > 6.0:
+        assert 'not disabled' in log, log[-2000:]
     print(f'{cut} for {end - begin:.1f} s: the push unloaded {unloaded - begin:.2f} s in; '
           f'both loops disabled {max(stopped) - end:.2f} s after the cut ended; the rig '
           f'back for the runner {back["time"] - end:.2f} s after it')

@@ -100,6 +100,7 @@ class Probe:
         # Given again five times a second, as the trial runner does: the push controller's
         # setpoint_timeout takes a setpoint its source stopped giving back to 0 N.
         self.wanted = {k: 0.0 for k in CONTROLLERS}
+        self.setpoint_lock = threading.Lock()   # a send again never lands after a zero
         n.create_timer(0.2, self._give_setpoints)
         self.enables = {k: n.create_client(SetBool, f'/{c}/enable')
                         for k, c in CONTROLLERS.items()}
@@ -135,9 +136,10 @@ class Probe:
                 self.history.append((s.name, seen))
 
     def _give_setpoints(self) -> None:
-        for key, value in self.wanted.items():
-            if value:
-                self.setpoints[key].publish(Float64(data=value))
+        with self.setpoint_lock:
+            for key, value in self.wanted.items():
+                if value:
+                    self.setpoints[key].publish(Float64(data=value))
 
     def _on_motors(self, message: JointState) -> None:
         self.motors = message
@@ -208,9 +210,11 @@ class Probe:
 
     def disable(self) -> None:
         """Zero both setpoints and disable both loops."""
-        self.wanted = {k: 0.0 for k in CONTROLLERS}
+        with self.setpoint_lock:
+            self.wanted = {k: 0.0 for k in CONTROLLERS}
+            for key in CONTROLLERS:
+                self.setpoints[key].publish(Float64(data=0.0))
         for key in CONTROLLERS:
-            self.setpoints[key].publish(Float64(data=0.0))
             self.call(self.enables[key], SetBool.Request(data=False), 5.0)
 
     def close(self) -> None:
