@@ -23,11 +23,10 @@ import time
 import pytest
 import yaml
 
-from softgrip_ros.trials.bag import bag_counts
 from softgrip_ros.trials.report import load_trial
 
 from support.netns import TwoComputers
-from support.suite_watch import LATCHED_ONCE, RATES, SHORT
+from support.suite_watch import SHORT, assert_bag_complete
 from support.waiting import wait_for
 
 PROBE = str(Path(__file__).resolve().parents[1] / 'support' / 'side_probe.py')
@@ -148,17 +147,7 @@ def test_protocol_4_1_split_over_two_computers_completes_and_its_bag_is_complete
     assert len(summary['steps']) == 11 and summary['mode'] == 'fake', summary['steps']
     assert summary['angle_error_pct'] < 5.58, summary['angle_error_pct']
     # Every topic from the rig's computer reached the workstation's recorder at its rate.
-    counts = bag_counts(out / 'bag')
-    data = load_trial(out / 'bag')
-    starts = [e['time'] for e in data.events if e['kind'] == 'set_grasp']
-    ends = [e['time'] for e in data.events if e['kind'] == 'trial_end']
-    duration = ends[-1] - starts[0]
-    for topic, rate in RATES.items():
-        assert counts[topic][1] >= rate * duration, (topic, counts[topic], duration)
-    for topic in LATCHED_ONCE:
-        assert counts[topic][1] >= 1, topic
-    assert counts['/diagnostics'][1] >= duration
-    assert data.metadata['mode'] == 'fake'
+    assert assert_bag_complete(out / 'bag').metadata['mode'] == 'fake'
 
 
 def test_an_e_stop_from_the_workstation_reaches_both_controllers_within_100_ms(split,

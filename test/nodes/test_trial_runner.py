@@ -23,7 +23,7 @@ from softgrip_ros.trials.bag import bag_counts
 from softgrip_ros.trials.report import load_trial
 from softgrip_ros.trials.suite import FakeSuite
 
-from support.suite_watch import LATCHED_ONCE, RATES, SHORT, MotorWatch, softgrip
+from support.suite_watch import SHORT, MotorWatch, assert_bag_complete, softgrip
 from support.waiting import wait_for
 
 
@@ -65,17 +65,7 @@ def test_a_short_protocol_runs_end_to_end_and_its_report_rebuilds_from_the_bag(n
     assert (out / 'displacement.png').stat().st_size > 10_000
     assert (out / 'force.png').stat().st_size > 5_000
 
-    counts = bag_counts(out / 'bag')
-    data = load_trial(out / 'bag')
-    # From the grasp (the suite is up and calibrated by then) to the end.
-    starts = [e['time'] for e in data.events if e['kind'] == 'set_grasp']
-    ends = [e['time'] for e in data.events if e['kind'] == 'trial_end']
-    duration = ends[-1] - starts[0]
-    for topic, rate in RATES.items():
-        assert counts[topic][1] >= rate * duration, (topic, counts[topic], duration)
-    for topic in LATCHED_ONCE:
-        assert counts[topic][1] >= 1, topic
-    assert counts['/diagnostics'][1] >= duration  # every node at 1 Hz or more
+    data = assert_bag_complete(out / 'bag')
     assert data.metadata['protocol'] == 'short' and data.metadata['mode'] == 'fake'
     assert data.metadata['git_revision'] and data.metadata['package_version']
     assert set(data.metadata['rigs']) == {'d20_e1_g30'}

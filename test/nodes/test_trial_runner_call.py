@@ -8,13 +8,14 @@ Here the client is a stand-in whose first requests are never answered, as in tha
 from __future__ import annotations
 
 import threading
+import time
 from types import SimpleNamespace
 
 import pytest
 
 from softgrip_ros import ros_rig
 from softgrip_ros.ros_rig import RosRig, call_with_resend
-from softgrip_ros.trials.runner import GRASP, PUSH, TrialError, TrippedError
+from softgrip_ros.trials.runner import GRASP, PUSH, RigSilentError, TrialError, TrippedError
 
 
 class Future:
@@ -104,9 +105,16 @@ class EnableStub:
         self.calls: list[str] = []
         self._enable = {GRASP: EnablingClient('grasp client', self.calls),
                         PUSH: EnablingClient('push client', self.calls)}
+        self._grasp: tuple[float, float] | None = None
+        self._gap = self._ran_out = ''
+        self.heard = True   # grasp forces keep coming; False: the last came 2 s ago
 
     def fault(self) -> str:
         return RosRig.fault(self)
+
+    def silent(self) -> str:
+        self._grasp = (30.0, time.monotonic() - (0.0 if self.heard else 2.0))
+        return RosRig.silent(self)
 
 
 def test_the_other_controller_faulting_during_an_enable_is_a_trip_not_a_timeout():
@@ -116,6 +124,15 @@ def test_the_other_controller_faulting_during_an_enable_is_a_trip_not_a_timeout(
     with pytest.raises(TrippedError, match='grasp_force_controller: force data stale'):
         RosRig.enable(rig, PUSH)
     assert rig.calls == ['push client']
+
+
+def test_a_rig_gone_silent_during_an_enable_loses_the_attempt_at_once():
+    # Not 30 s of enables into a network partition: the attempt is lost, and tried again.
+    rig = EnableStub({GRASP: '', PUSH: ''})
+    rig.heard = False
+    with pytest.raises(RigSilentError, match='the rig went silent: no grasp force for 2'):
+        RosRig.enable(rig, PUSH)
+    assert rig.calls == []
 
 
 def test_a_controller_that_keeps_its_own_fault_is_tried_again_then_reported(monkeypatch):

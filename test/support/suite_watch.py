@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import subprocess
 import sys
 import threading
@@ -12,6 +13,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
+
+from softgrip_ros.trials.bag import bag_counts
+from softgrip_ros.trials.report import TrialData, load_trial
 
 from support.waiting import wait_for
 
@@ -36,6 +40,24 @@ RATES = {
 #: Latched topics a trial bag must hold at least once.
 LATCHED_ONCE = ('/softgrip/trial/metadata', '/imu/calibration',
                 '/grasp_load_cell/calibration', '/push_load_cell/calibration')
+
+
+def assert_bag_complete(bag: Path) -> TrialData:
+    """Check a trial's bag holds every topic at its rate (:data:`RATES`); return what it holds.
+
+    Rates are taken from the grasp (the suite is up and calibrated by then) to the end.
+    """
+    counts = bag_counts(bag)
+    data = load_trial(bag)
+    starts = [e['time'] for e in data.events if e['kind'] == 'set_grasp']
+    ends = [e['time'] for e in data.events if e['kind'] == 'trial_end']
+    duration = ends[-1] - starts[0]
+    for topic, rate in RATES.items():
+        assert counts[topic][1] >= rate * duration, (topic, counts[topic], duration)
+    for topic in LATCHED_ONCE:
+        assert counts[topic][1] >= 1, topic
+    assert counts['/diagnostics'][1] >= duration  # every node at 1 Hz or more
+    return data
 
 
 def softgrip(*args: str, **kwargs) -> subprocess.Popen:
