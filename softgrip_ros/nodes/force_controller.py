@@ -288,13 +288,15 @@ class ForceControllerNode(Node):
         with self._lock:
             self.arming.before_step()
             setpoint = self._setpoints.current(time.monotonic())
-            out = self.loop.step(setpoint, self._sample, time.time())
+            now_ns = time.time_ns()
+            out = self.loop.step(setpoint, self._sample, now_ns * 1e-9)
             self._write(out.command, armed=out.state is LoopState.RUNNING)
         if woken_by_sample:
             self.latencies.add((time.monotonic_ns() - self._received_ns) * 1e-9)
-        # One message, refilled: building a JointState costs twice what filling one does.
+        # One message, refilled: building a JointState costs twice what filling one does. Its
+        # stamp is the time the step judged its inputs at, so a sample's age can be read off it.
         state = self._state_msg
-        state.header.stamp.sec, state.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        state.header.stamp.sec, state.header.stamp.nanosec = divmod(now_ns, 10**9)
         state.position = rules.state_values(out, setpoint, self._sample)
         self._state_pub.publish(state)
         if out.fault != self._fault_reported:
