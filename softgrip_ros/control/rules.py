@@ -243,8 +243,8 @@ class SetpointWatch:
 
     def silent_for(self, now: float) -> float | None:
         """Return how long (s) the source of a timed-out setpoint has been silent, else None."""
-        setpoint, at = given = self._given
-        return now - at if self._ended is given else None
+        given = self._given
+        return now - given[1] if self._ended is given else None
 
 
 def settings_from(values: Mapping[str, Any]) -> tuple[PdSettings, SafetySettings]:
